@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from ukjax import batch, cli, plots, sweep
+from ukjax import batch, cli, sweep
+from ukjax.app import plots
 from ukjax.params import default_params
 from ukjax.sim import METRIC_NAMES, Config, simulate
 

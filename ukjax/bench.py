@@ -31,7 +31,7 @@ import sys
 import tempfile
 import time
 
-from . import files
+from .app import files
 
 CHECK_TOL = 1e-6     # fixed-step peers against ukjax float64, relative
 SCIPY_TOL = 1e-5     # solve_ivp (LSODA, rtol 1e-10) against fixed-step RK4 at dt 1 ms, relative
@@ -822,7 +822,7 @@ def run_bench(out: str, quick: bool = False, command: str = "ukjax bench --out D
     res["machine"]["loadavg_end"] = list(os.getloadavg())
     res["wall_s"] = time.perf_counter() - t_start
     res["targets"] = evaluate_targets(res, ndev)
-    from . import plots
+    from .app import plots
     fig = plots.bench_scaling_figure(res["batch_scaling"], res["horizon_scaling"],
                                      title=f"{res['machine']['cpu']}, {ndev} cores")
     files.ensure_dir(out)

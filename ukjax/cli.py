@@ -138,14 +138,14 @@ def main(argv=None):
 
 
 def _check_run_args(args):
-    from .files import check_writable
+    from .app.files import check_writable
     if getattr(args, "out", None):
         check_writable(args.out)
 
 
 def _cmd_simulate(args):
     from .sim import Config
-    from .report import run_simulate
+    from .app.report import run_simulate
     cfg = Config(trajectory=args.trajectory, controller=args.controller, gamma=args.gamma,
                  T=args.T, dt=default_dt(args.trajectory, args.dt), record_every=max(0, args.record_every))
     p = resolve_params(args.trajectory, args.controller, args.gains, args.set)
@@ -155,7 +155,7 @@ def _cmd_simulate(args):
 
 
 def _cmd_reproduce(args):
-    from .report import run_reproduce
+    from .app.report import run_reproduce
     _check_run_args(args)
     run_reproduce(args.out, T=args.T, dt=args.dt, with_sweep=not args.no_sweep)
     print(f"wrote {os.path.join(args.out, 'report.md')}")

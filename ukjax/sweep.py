@@ -427,7 +427,8 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
     Returns:
       SweepResult(spec, arrays, meta, figures).
     """
-    from . import batch, files
+    from . import batch
+    from .app import files
     import jax
 
     t_start = time.perf_counter()
@@ -551,7 +552,7 @@ def output_names(arrays: dict) -> list:
 
 def write_results(spec: Spec, out_dir: str, arrays: dict, meta: dict, samples=None) -> None:
     """results.npz, results.csv (one row per rollout) and the spec copy."""
-    from . import files
+    from .app import files
     files.write_npz(os.path.join(out_dir, "results.npz"), **arrays)
     outs = output_names(arrays)
     param_cols = list(spec.grid) + (["sample"] + list(spec.random["dists"]) if spec.random else [])
@@ -642,7 +643,7 @@ def _title(spec: Spec, h: dict) -> str:
 
 def write_heatmaps(spec: Spec, out_dir: str, arrays: dict, sensitivity: bool = False) -> list:
     """One PNG per [[heatmap]] (and, with sensitivities, one per heatmap and grid parameter)."""
-    from . import files, plots
+    from .app import files, plots
     paths = []
     for h in spec.heatmaps:
         kw = dict(x=spec.grid[h["x"]], y=spec.grid[h["y"]], xlabel=_label(h["x"]), ylabel=_label(h["y"]),
@@ -671,7 +672,7 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
     Returns:
       {'fig08': path, 'fig09': path, 'result': SweepResult}.
     """
-    from . import files, plots
+    from .app import files, plots
     spec = load_spec(spec_path("fig8_9.toml"), T=T, dt=dt)
     files.ensure_dir(out_dir)
     res = run_spec(spec, sweep_dir or os.path.join(out_dir, "sweep_fig8_9"), devices=devices,

@@ -442,7 +442,7 @@ def history_csv(hist: History, names: Sequence[str]) -> str:
 def run_tune_cli(args) -> dict:
     """``ukjax tune``: check everything, tune, then write gains.json, history.csv, loss.png,
     compare.png, summary.json and run.json (settings) into args.out. Returns the summary."""
-    from . import files, plots
+    from .app import files, plots
     from .cli import default_dt, resolve_params
 
     _check_args(args)
@@ -595,7 +595,7 @@ def comparison_markdown(rows) -> str:
 
 def write_comparison(run_dirs: Sequence[str], out: str) -> str:
     """comparison.md and comparison.png in ``out`` from several tune output folders."""
-    from . import files, plots
+    from .app import files, plots
     rows = comparison_rows(run_dirs)
     files.ensure_dir(out)
     md = comparison_markdown(rows)

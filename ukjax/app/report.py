@@ -13,8 +13,8 @@ import jax
 import numpy as np
 
 from . import files
-from .params import DEFAULT_DT, Params, default_params
-from .sim import Config, METRIC_NAMES, simulate
+from ..params import DEFAULT_DT, Params, default_params
+from ..sim import Config, METRIC_NAMES, simulate
 
 #: The paper's Table 2 (circle only; the paper gives no table for the square).
 PAPER_TABLE2 = {
@@ -176,12 +176,12 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
         figs += list(FIG_NUMBERS[traj].values())
     extra_sections = []
     if with_sweep:
-        from .sweep import figs_8_9
+        from ..sweep import figs_8_9
         res = figs_8_9(out, T=T, dt=cfgs["circle"].step)
         extra_sections.append(fig8_9_markdown(res["result"].arrays))
         figs += ["fig08", "fig09"]
     try:
-        from .bounds import report_markdown as bounds_markdown
+        from ..bounds import report_markdown as bounds_markdown
     except ImportError:
         bounds_markdown = None
     if bounds_markdown is not None:
