@@ -27,6 +27,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .params import PARAM_NAMES, Params
+from .objective import objective
 from .sim import Config, rollout
 
 #: Default rollouts per device per chunk. Measured on the 2-core reference machine with the
@@ -40,7 +41,7 @@ def device_mesh(devices: Optional[int] = None) -> Mesh:
     devs = jax.devices()
     n = len(devs) if devices is None else int(devices)
     if not 1 <= n <= len(devs):
-        raise ValueError(f"--devices must be between 1 and {len(devs)} (devices available), got {n}")
+        raise ValueError(f"devices must be between 1 and {len(devs)} (the devices available), got {n}")
     return Mesh(np.array(devs[:n]), ("batch",))
 
 
@@ -71,7 +72,7 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
         float metric, by forward mode (jax.jacfwd, one tangent per parameter).
     Returns:
       f(values (B, len(swept)), base Params of 0-d arrays) -> dict of (B,) arrays: every metric
-      of ``sim.rollout`` (plus the derivatives).
+      of ``sim.rollout``, the objective J computed from them (objective.py), and the derivatives.
     """
     swept, wrt = tuple(swept), tuple(wrt)
     missing = sorted(set(wrt) - set(swept))
@@ -83,7 +84,7 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
     def one(x, base):
         p = Params(*(x[col[f]] if f in col else getattr(base, f) for f in PARAM_NAMES))
         metrics, _ = rollout(cfg, p)
-        return metrics
+        return dict(metrics, objective=objective(metrics))
 
     def one_with_sens(x, base):
         def g(xd):
@@ -130,7 +131,7 @@ def make_runner(cfg: Config, swept: Sequence[str], chunk: Optional[int] = None,
     """
     chunk = DEFAULT_CHUNK if chunk is None else int(chunk)
     if chunk < 1:
-        raise ValueError(f"--chunk must be >= 1, got {chunk}")
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
     mesh = device_mesh(devices)
     return _runner(cfg, tuple(swept), chunk, mesh, tuple(wrt), jnp.result_type(float))
 
@@ -179,7 +180,7 @@ def run_chunk(runner: Runner, values: np.ndarray, base: Params) -> dict:
 def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray], n: int,
               swept: Sequence[str], *, chunk: Optional[int] = None, devices: Optional[int] = None,
               wrt: Sequence[str] = (), skip: Callable[[int], bool] = lambda i: False,
-              progress: bool = False, runner: Optional[Runner] = None,
+              runner: Optional[Runner] = None,
               chunk_rows: Optional[int] = None) -> Iterator[Batch]:
     """Run ``n`` rollouts chunk by chunk, yielding each finished chunk (a generator).
 
@@ -190,11 +191,10 @@ def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray],
       n: number of rollouts; swept: the swept field names (columns of ``rows``).
       chunk, devices, wrt: as in ``make_runner`` (or pass a ready ``runner``).
       skip: skip(i) true means chunk i is already done (resume); it is not run nor yielded.
-      progress: show a tqdm bar over chunks with rollouts/s.
       chunk_rows: rollouts per chunk (default and at most ``runner.rows``; a resumed sweep keeps
         the chunk boundaries of the run it resumes).
     Yields:
-      Batch(index, start, stop, outputs) in chunk order.
+      Batch(index, start, stop, outputs) in chunk order (a caller shows progress per Batch).
     """
     runner = runner or make_runner(cfg, swept, chunk, devices, wrt)
     step = runner.rows if chunk_rows is None else int(chunk_rows)
@@ -202,21 +202,9 @@ def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray],
         raise ValueError(f"chunk_rows must be between 1 and {runner.rows}, got {step}")
     n_chunks = math.ceil(n / step)
     todo = [i for i in range(n_chunks) if not skip(i)]
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=sum(min(n, (i + 1) * step) - i * step for i in todo),
-                   unit="rollout", unit_scale=True, desc="sweep", smoothing=0.3)
-    try:
-        for i in todo:
-            start, stop = i * step, min(n, (i + 1) * step)
-            out = run_chunk(runner, rows(start, stop), base)
-            if bar is not None:
-                bar.update(stop - start)
-            yield Batch(i, start, stop, out)
-    finally:
-        if bar is not None:
-            bar.close()
+    for i in todo:
+        start, stop = i * step, min(n, (i + 1) * step)
+        yield Batch(i, start, stop, run_chunk(runner, rows(start, stop), base))
 
 
 def run_all(cfg: Config, base: Params, values: dict, **kw) -> dict:

@@ -15,32 +15,16 @@ class UsageError(Exception):
     """A problem with the user's input: reported in one line, exit status 2."""
 
 
-def _parse_set(items):
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise UsageError(f"--set expects NAME=VALUE, got {item!r}")
-        name, value = item.split("=", 1)
-        name = name.strip()
-        try:
-            out[name] = float(value)
-        except ValueError:
-            raise UsageError(f"--set {name}: {value!r} is not a number") from None
-    return out
-
-
 def resolve_params(trajectory: str, controller: str | None, gains: str | None, sets: list | None):
-    """Defaults for the trajectory, then the gains file, then --set values (later wins)."""
-    from .params import default_params, load_gains
-    overrides = load_gains(gains, controller) if gains else {}
-    overrides.update(_parse_set(sets))
-    return default_params(trajectory, **overrides)
+    """Transitional: app.common.resolve_run without the controller (the app modules replace it)."""
+    from .app.common import resolve_run
+    return resolve_run("run", trajectory, controller, gains, sets, warn_unused=False)[1]
 
 
 def default_dt(trajectory: str, dt: float | None) -> float:
-    """The user's --dt, or the trajectory's default step (params.DEFAULT_DT)."""
-    from .params import DEFAULT_DT
-    return float(dt) if dt is not None else DEFAULT_DT.get(trajectory, 1e-3)
+    """Transitional: the user's --dt, or params.default_dt."""
+    from .params import default_dt as _default
+    return float(dt) if dt is not None else _default(trajectory)
 
 
 def _configure_jax(x32: bool, devices: int | None = None):

@@ -73,19 +73,53 @@ NON_NEGATIVE = ("lam", "alpha0", "Kp", "Ki", "Kd", "t_s")
 
 ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "lam", "alpha0")
 PID_GAINS = ("Kp", "Ki", "Kd")
+#: The parameters each controller reads (everything else is the plant, metrics or start).
+CONTROLLER_PARAMS = {"arc": ARC_GAINS, "pid": PID_GAINS}
+#: The default RK4 step of a trajectory without an entry in DEFAULT_DT (user paths) [s].
+FALLBACK_DT = 1e-3
 
 
-def default_params(trajectory: str = "circle", **overrides) -> Params:
-    """The project defaults (NOTES.md), with the paper's initial state for ``trajectory``.
+def default_dt(trajectory: str) -> float:
+    """The default RK4 step of a trajectory [s]: the one place this default lives (DEFAULT_DT)."""
+    return DEFAULT_DT.get(trajectory, FALLBACK_DT)
+
+
+def unused_params(controller: str, names) -> tuple:
+    """The names among ``names`` that ``controller`` never reads (the other controller's gains)."""
+    ignored = {n for c, gains in CONTROLLER_PARAMS.items() if c != controller for n in gains}
+    return tuple(n for n in names if n in ignored)
+
+
+def initial_state_defaults(trajectory) -> dict:
+    """Default x0..omega0 of a trajectory (a name or a trajectory.Constraint).
+
+    The shipped trajectories start where the paper starts them (INITIAL_STATE: the circle and
+    the square with their initial offset). A user-registered path starts on the path at t = 0,
+    with the path's velocity, heading 0 and no yaw rate; a constraint without a path starts at
+    the circle's start.
+    """
+    from . import trajectory as traj  # the registry (imports jax; params itself does not need it)
+    con = traj.get(trajectory)
+    if traj.BUILTIN.get(con.name) is con:
+        return dict(INITIAL_STATE[con.name])
+    if con.path is None:
+        return dict(INITIAL_STATE["circle"])
+    x_d, xd_dot, _ = traj.path_and_derivatives(con.path, 0.0)
+    return dict(x0=float(x_d[0]), y0=float(x_d[1]), theta0=0.0,
+                vx0=float(xd_dot[0]), vy0=float(xd_dot[1]), omega0=0.0)
+
+
+def default_params(trajectory="circle", **overrides) -> Params:
+    """The project defaults (NOTES.md), with the default initial state of ``trajectory``.
 
     Args:
-      trajectory: a trajectory name; its initial state is used if one is registered.
+      trajectory: a trajectory name or Constraint (see ``initial_state_defaults``).
       **overrides: any Params field.
     Raises:
       ValueError: on an unknown name or an invalid value (see ``validate``).
     """
     base = dict(Params()._asdict())
-    base.update(INITIAL_STATE.get(trajectory, {}))
+    base.update(initial_state_defaults(trajectory))
     unknown = sorted(set(overrides) - set(PARAM_NAMES))
     if unknown:
         raise ValueError(f"unknown parameter {unknown[0]!r}; known: {', '.join(PARAM_NAMES)}")
@@ -112,35 +146,46 @@ def validate(p: Params) -> None:
         raise ValueError("dT1 and dT2 must be > -1 (true T1, T2 positive)")
 
 
-def load_gains(path: str, controller: str | None = None) -> dict:
-    """Read a gains file: JSON, either {name: value} or {"controller": ..., "params": {name: value}}.
+def _number(v, what: str) -> float:
+    """A JSON/TOML number as a finite float, or ValueError naming ``what``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{what} must be a number, got {type(v).__name__}")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise ValueError(f"{what} is too large for a float") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {x}")
+    return x
+
+
+def gains_from_mapping(data, source: str = "gains") -> tuple:
+    """Parameter overrides from a parsed gains file.
+
+    Accepts {name: value} or {"controller": ..., "trajectory": ..., "params": {name: value}}.
 
     Args:
-      path: file name.
-      controller: if given and the file names another controller, raise ValueError.
+      data: the parsed JSON value.
+      source: what to call it in messages (the file name).
     Returns:
-      dict of parameter overrides (floats), names checked against Params.
+      (controller or None, {name: float}).
+    Raises:
+      ValueError naming the source and the offending key.
     """
-    import json
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as err:
-        raise ValueError(f"cannot read gains file {path!r}: {err.strerror or err}") from None
-    except json.JSONDecodeError as err:
-        raise ValueError(f"gains file {path!r} is not valid JSON: {err.msg} (line {err.lineno})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"gains file {path!r} must hold a JSON object")
-    file_controller = data.get("controller")
-    if controller is not None and file_controller is not None and file_controller != controller:
-        raise ValueError(f"gains file {path!r} is for controller {file_controller!r}, not {controller!r}")
-    values = data.get("params", data if "params" not in data else None)
-    values = {k: v for k, v in values.items() if k not in ("controller", "trajectory")}
+        raise ValueError(f"{source} must hold a JSON object, got {type(data).__name__}")
+    controller = data.get("controller")
+    if controller is not None and controller not in CONTROLLER_PARAMS:
+        raise ValueError(f"{source}: unknown controller {controller!r}; known: {', '.join(CONTROLLER_PARAMS)}")
+    if "params" in data:
+        values = data["params"]
+        if not isinstance(values, dict):
+            raise ValueError(f"{source}: 'params' must be an object of name: value, got {type(values).__name__}")
+    else:
+        values = {k: v for k, v in data.items() if k not in ("controller", "trajectory")}
     out = {}
     for k, v in values.items():
         if k not in PARAM_NAMES:
-            raise ValueError(f"gains file {path!r}: unknown parameter {k!r}")
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"gains file {path!r}: {k} must be a number, got {v!r}")
-        out[k] = float(v)
-    return out
+            raise ValueError(f"{source}: unknown parameter {k!r}")
+        out[k] = _number(v, f"{source}: {k}")
+    return controller, out

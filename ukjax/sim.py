@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import NamedTuple, Optional, Union
 
 import jax
@@ -18,7 +19,7 @@ from . import control, robot
 from . import trajectory as traj
 from .numerics import safe_div, safe_hypot, safe_sqrt
 from .objective import objective
-from .params import Params, default_params
+from .params import Params, default_dt, default_params
 
 CONTROLLERS = ("arc", "pid")
 GAMMAS = ("eq51", "eq50")
@@ -31,10 +32,13 @@ class Config:
     """Static settings: they fix shapes and scan lengths (hashable; a jit static argument).
 
     Attributes:
-      trajectory: registered trajectory name or a trajectory.Constraint.
+      trajectory: a registered trajectory name or a trajectory.Constraint; after construction
+        it holds the Constraint itself, so jit caches are keyed by what runs (a re-registered
+        name is a new Constraint and compiles anew).
       controller: 'arc' (adaptive robust, eqs. 25-29) or 'pid'.
       gamma: 'eq51' (scalar alpha, the paper's simulation) or 'eq50' (3-vector alpha).
-      T: simulated time [s]; dt: RK4 step [s] (the step is T / round(T / dt)).
+      T: simulated time [s]; dt: RK4 step [s] (the step is T / round(T / dt)); None means the
+        trajectory's default (params.default_dt), resolved at construction.
       record_every: store the state every this many steps for plots (0: store nothing).
       remat_every: checkpoint (jax.checkpoint) chunks of this many steps for reverse mode.
       max_state: a rollout whose |q|, |q_dot| or alpha exceeds this (or is not finite) is
@@ -44,26 +48,31 @@ class Config:
     controller: str = "arc"
     gamma: str = "eq51"
     T: float = 20.0
-    dt: float = 1e-3
+    dt: Optional[float] = None
     record_every: int = 0
     remat_every: int = 0
     max_state: float = 1e6
 
     def __post_init__(self):
-        traj.get(self.trajectory)
+        con = traj.get(self.trajectory)
+        object.__setattr__(self, "trajectory", con)
+        if self.dt is None:
+            object.__setattr__(self, "dt", default_dt(con.name))
         if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r}; known: {', '.join(CONTROLLERS)}")
         if self.gamma not in GAMMAS:
             raise ValueError(f"unknown gamma {self.gamma!r}; known: {', '.join(GAMMAS)}")
-        for name in ("T", "dt"):
+        for name in ("T", "dt", "max_state"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v == v and abs(v) != float("inf") and v > 0):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v}")
         if self.dt >= self.T:
             raise ValueError(f"dt must be smaller than T, got dt={self.dt}, T={self.T}")
-        if self.record_every < 0 or self.remat_every < 0:
-            raise ValueError("record_every and remat_every must be >= 0")
-        if self.controller == "pid" and traj.get(self.trajectory).path is None:
+        for name in ("record_every", "remat_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+        if self.controller == "pid" and con.path is None:
             raise ValueError("the PID baseline needs a trajectory with a desired path")
 
     @property
@@ -77,11 +86,25 @@ class Config:
 
     @property
     def constraint(self) -> traj.Constraint:
-        return traj.get(self.trajectory)
+        return self.trajectory
+
+    @property
+    def trajectory_name(self) -> str:
+        return self.trajectory.name
 
     @property
     def n_alpha(self) -> int:
         return 1 if self.gamma == "eq51" else 3
+
+
+def check_run(cfg: Config, p: Params) -> None:
+    """Raise ValueError for a run that cannot give a meaningful answer (before any compute).
+
+    t_s >= T would leave no steady-state window: e_max and e_ss_rms would read 0, a "perfect" run.
+    """
+    t_s = float(p.t_s)
+    if not t_s < cfg.n_steps * cfg.step:
+        raise ValueError(f"t_s must be smaller than T, got t_s={t_s:g}, T={cfg.n_steps * cfg.step:g}")
 
 
 class Y(NamedTuple):
@@ -266,7 +289,8 @@ def rollout(cfg: Config, p: Params):
       cfg: static Config.
       p: Params (floats or 0-d arrays; the dtype follows jax_enable_x64).
     Returns:
-      metrics: dict of 0-d arrays, keys METRIC_NAMES plus 'objective' (objective.py).
+      metrics: dict of 0-d arrays, keys METRIC_NAMES (the objective is computed from them
+        outside the rollout: objective.objective).
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
     p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
@@ -295,11 +319,15 @@ def rollout(cfg: Config, p: Params):
         "U_A_rms": u[0], "U_B_rms": u[1], "U_C_rms": u[2], "U_peak": acc.u_peak,
         "alpha_max": acc.alpha_max, "diverged": carry.diverged,
     }
-    metrics["objective"] = objective(metrics)
     return metrics, recs
 
 
-_rollout_jit = jax.jit(rollout, static_argnums=0)
+def _rollout_and_objective(cfg: Config, p: Params):
+    m, rec = rollout(cfg, p)
+    return dict(m, objective=objective(m)), rec
+
+
+_rollout_jit = jax.jit(_rollout_and_objective, static_argnums=0)
 
 
 class Result(NamedTuple):
@@ -322,8 +350,8 @@ def simulate(cfg: Config = Config(), params: Optional[Params] = None, record_eve
     if record_every:
         cfg = dataclasses.replace(cfg, record_every=int(record_every))
     if params is None:
-        name = cfg.trajectory if isinstance(cfg.trajectory, str) else cfg.trajectory.name
-        params = default_params(name)
+        params = default_params(cfg.trajectory)
+    check_run(cfg, params)
     metrics, rec = _rollout_jit(cfg, params)
     metrics = {k: (bool(v) if k == "diverged" else float(v)) for k, v in metrics.items()}
     record = None if rec is None else {k: np.asarray(v) for k, v in rec._asdict().items()}

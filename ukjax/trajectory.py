@@ -121,6 +121,10 @@ TRAJECTORIES = {
 }
 
 
+#: The shipped constraints (their default start is the paper's, params.INITIAL_STATE).
+BUILTIN = dict(TRAJECTORIES)
+
+
 def register(con: Constraint) -> Constraint:
     """Make a user constraint available by name (CLI, sweep specs). Returns it."""
     TRAJECTORIES[con.name] = con

@@ -1,0 +1,76 @@
+"""Flag resolution shared by the commands: defaults, then the gains file, then --set (later wins).
+
+The core does the resolution and validation (params.default_params, params.gains_from_mapping);
+this module only reads the file and words the messages for the command line.
+"""
+from __future__ import annotations
+
+import json
+
+from .. import params as P
+from . import messages
+
+DEFAULT_CONTROLLER = "arc"
+
+
+def parse_sets(items) -> dict:
+    """``["NAME=VALUE", ...]`` -> {name: float}; a repeated name keeps the last value (warned)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        name = name.strip()
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--set {name}: {value!r} is not a number") from None
+    return out
+
+
+def read_gains(path: str) -> tuple:
+    """Read a gains file (JSON). Returns (controller or None, {name: float})."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+        text = raw.decode("utf-8")
+    except OSError as err:
+        raise ValueError(f"cannot read gains file {path!r}: {err.strerror or err}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"gains file {path!r} is not UTF-8 text") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"gains file {path!r} is not valid JSON: {err.msg} (line {err.lineno})") from None
+    except ValueError as err:  # e.g. Python's limit on digits in an integer
+        raise ValueError(f"gains file {path!r}: {str(err).splitlines()[0]}") from None
+    return P.gains_from_mapping(data, f"gains file {path!r}")
+
+
+def resolve_controller(controller, gains_controller, gains_path=None) -> str:
+    """--controller if given, else the gains file's controller, else arc; a conflict is an error."""
+    if controller is not None and gains_controller is not None and controller != gains_controller:
+        raise ValueError(f"gains file {gains_path!r} is for controller {gains_controller!r}, "
+                         f"but --controller is {controller!r}")
+    return controller or gains_controller or DEFAULT_CONTROLLER
+
+
+def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused: bool = True):
+    """Resolve a command's parameters. Returns (controller, Params).
+
+    Args:
+      cmd: the command name, for messages.
+      trajectory: trajectory name; controller: --controller or None (then the gains file's, or arc).
+      gains: gains file path or None; sets: the --set items.
+      warn_unused: warn (after validation) about parameters the controller ignores.
+    """
+    gains_controller, overrides = read_gains(gains) if gains else (None, {})
+    ctrl = resolve_controller(controller, gains_controller, gains)
+    overrides.update(parse_sets(sets))
+    p = P.default_params(trajectory, **overrides)
+    if warn_unused:
+        unused = P.unused_params(ctrl, overrides)
+        if unused:
+            messages.warn(cmd, f"{', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
+                               f"the {ctrl} controller (set, but ignored)")
+    return ctrl, p
