@@ -1,5 +1,7 @@
-"""sweep.py: spec validation, grids, results files, any grid point == simulate, resume == an
-uninterrupted run, diverged rollouts excluded from reductions and marked, CLI bad input."""
+"""The sweep: core (ukjax/sweep.py: spec validation, grids, reductions) and shell (ukjax/app/sweep.py:
+files, resume, heatmaps, the command). Any grid point == simulate, resume == an uninterrupted run,
+diverged rollouts excluded from reductions and marked, CLI bad input, unused parameters, t_s >= T,
+the default dt is simulate's."""
 import json
 import os
 
@@ -8,7 +10,8 @@ import pytest
 
 from ukjax import batch, cli, sweep
 from ukjax.app import plots
-from ukjax.params import default_params
+from ukjax.app import sweep as app_sweep
+from ukjax.params import default_dt, default_params
 from ukjax.sim import METRIC_NAMES, Config, simulate
 
 SPEC = """
@@ -19,6 +22,7 @@ T = 0.5
 dt = 1e-3
 [fixed]
 k_c = 6.0
+t_s = 0.25
 [grid]
 k_a = { start = 0.5, stop = 8.0, num = 3, scale = "log" }
 k_b = [0.01, 0.1, 1.0]
@@ -45,26 +49,26 @@ def done(tmp_path_factory):
     """One small sweep (3 x 3 grid x 2 samples = 18 rollouts, chunks of 2 x 2 devices)."""
     d = tmp_path_factory.mktemp("sweep")
     path = _write(d, SPEC)
-    res = sweep.run_spec(path, str(d / "out"), chunk=2, progress=False)
+    res = app_sweep.run_spec(path, str(d / "out"), chunk=2, progress=False)
     return path, str(d / "out"), res
 
 
 # ---------------------------------------------------------------- spec parsing
 
 def test_grid_values():
-    spec = sweep.load_spec({"sweep": {}, "grid": {"k_a": {"start": 0.1, "stop": 10.0, "num": 5, "scale": "log"},
+    spec = sweep.parse_spec({"sweep": {}, "grid": {"k_a": {"start": 0.1, "stop": 10.0, "num": 5, "scale": "log"},
                                                   "lam": {"start": 0.0, "stop": 1.0, "num": 3},
                                                   "eps": [1e-3, 1e-2, 1e-1], "k_b": [1.0, 2.0, 3.0]}})
     np.testing.assert_allclose(spec.grid["k_a"], 10.0 ** np.array([-1, -0.5, 0, 0.5, 1]), rtol=1e-14)
     np.testing.assert_allclose(spec.grid["lam"], [0.0, 0.5, 1.0])
     assert spec.shape == (5, 3, 3, 3) and spec.n == 135
     assert set(spec.log_axes) == {"k_a", "eps"}  # log range and a log-spaced list; not lam, k_b
-    one = sweep.load_spec({"sweep": {}, "grid": {"k_a": {"start": 2.0, "stop": 9.0, "num": 1}}})
+    one = sweep.parse_spec({"sweep": {}, "grid": {"k_a": {"start": 2.0, "stop": 9.0, "num": 1}}})
     assert one.grid["k_a"].tolist() == [2.0]
 
 
 def test_rows_follow_the_flattened_grid():
-    spec = sweep.load_spec({"sweep": {}, "grid": {"k_a": [1.0, 2.0], "k_b": [0.1, 0.2, 0.3]},
+    spec = sweep.parse_spec({"sweep": {}, "grid": {"k_a": [1.0, 2.0], "k_b": [0.1, 0.2, 0.3]},
                             "random": {"n": 2, "seed": 0, "dm": {"normal": [0.5, 0.1]}}})
     rows = sweep.row_values(spec, 0, spec.n)
     dm = np.random.default_rng(0).normal(0.5, 0.1, 2)
@@ -106,25 +110,102 @@ BAD = [
 @pytest.mark.parametrize("text,match", BAD)
 def test_bad_specs(tmp_path, text, match):
     with pytest.raises(ValueError, match=match):
-        sweep.load_spec(_write(tmp_path, text))
+        app_sweep.load_spec(_write(tmp_path, text))
 
 
 def test_missing_spec_file(tmp_path):
     with pytest.raises(ValueError, match="cannot read spec"):
-        sweep.load_spec(str(tmp_path / "nope.toml"))
+        app_sweep.load_spec(str(tmp_path / "nope.toml"))
 
 
 def test_shipped_specs_are_valid():
     sizes = {}
     for name in ("fig8_9.toml", "kc_eps.toml", "grid4d.toml", "mc_plant.toml"):
-        spec = sweep.load_spec(sweep.spec_path(name))
+        spec = app_sweep.load_spec(app_sweep.spec_path(name))
         sizes[name] = spec.n
         assert spec.heatmaps, name
     assert sizes["grid4d.toml"] >= 4096
-    assert len(sweep.load_spec(sweep.spec_path("grid4d.toml")).grid) == 4
-    assert sweep.load_spec(sweep.spec_path("mc_plant.toml")).random is not None
-    with pytest.raises(ValueError, match="not found"):
-        sweep.spec_path("no_such_spec.toml")
+    assert len(app_sweep.load_spec(app_sweep.spec_path("grid4d.toml")).grid) == 4
+    assert app_sweep.load_spec(app_sweep.spec_path("mc_plant.toml")).random is not None
+    with pytest.raises(ValueError, match="unknown spec"):
+        app_sweep.spec_path("no_such_spec.toml")
+
+
+def test_grid_axis_of_an_unused_parameter_is_an_error():
+    with pytest.raises(ValueError, match=r"\[grid\] Kp: not used by the arc controller"):
+        sweep.parse_spec({"sweep": {}, "grid": {"k_a": [1.0, 2.0], "Kp": [10.0, 20.0]}})
+    with pytest.raises(ValueError, match=r"\[grid\] k_a: not used by the pid controller"):
+        sweep.parse_spec({"sweep": {"controller": "pid"}, "grid": {"k_a": [1.0, 2.0]}})
+    assert sweep.parse_spec({"sweep": {"controller": "pid"}, "grid": {"Kp": [10.0, 20.0]}}).warnings == ()
+
+
+def test_fixed_unused_parameter_is_a_warning(tmp_path, capsys):
+    spec = sweep.parse_spec({"sweep": {}, "fixed": {"Kd": 3.0, "k_c": 5.0}, "grid": {"k_a": [1.0]},
+                             "random": {"n": 2, "Ki": {"uniform": [1.0, 2.0]}}})
+    assert spec.warnings == ("[fixed] Kd is not used by the arc controller (set, but ignored)",
+                             "[random] Ki is not used by the arc controller (set, but ignored)")
+    text = "[sweep]\nT = 0.2\n[fixed]\nt_s = 0.1\nKp = 1.0\nKi = 2.0\n[grid]\nk_a = [1.0]\n"
+    assert cli.main(["sweep", _write(tmp_path, text), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["ukjax sweep: warning: [fixed] Kp, Ki are not used by the arc controller (set, but ignored)"]
+
+
+@pytest.mark.parametrize("extra,match", [
+    ({}, "t_s must be smaller than T, got t_s=2, T=1"),                       # the default t_s
+    ({"fixed": {"t_s": 1.0}}, "t_s must be smaller than T"),
+    ({"grid": {"k_a": [1.0], "t_s": [0.5, 1.5]}}, "t_s=1.5"),                  # any grid value
+    ({"random": {"n": 8, "t_s": {"uniform": [0.2, 1.2]}}}, "t_s must be smaller than T"),
+])
+def test_settling_time_not_before_T_is_an_error(extra, match):
+    data = {"sweep": {"T": 1.0}, "grid": {"k_a": [1.0]}}
+    data.update(extra)
+    with pytest.raises(ValueError, match=match):
+        sweep.parse_spec(data)
+    with pytest.raises(ValueError, match="t_s must be smaller"):  # also through an override of T
+        sweep.parse_spec({"sweep": {}, "grid": {"k_a": [1.0]}}, T=2.0)
+
+
+def test_default_dt_is_simulates(tmp_path):
+    for traj in ("circle", "square"):
+        spec = sweep.parse_spec({"sweep": {"trajectory": traj, "T": 0.5}, "fixed": {"t_s": 0.2},
+                                 "grid": {"k_a": [1.0, 2.0]}})
+        assert spec.cfg.dt == Config(trajectory=traj).dt == default_dt(traj)
+        assert spec.resolved["sweep"]["dt"] == default_dt(traj)
+    assert default_dt("square") == 2.5e-4
+    # and the numbers are simulate's at its default step (the named defect: the sweep ran at 1e-3)
+    text = "[sweep]\ntrajectory = 'square'\nT = 0.3\n[fixed]\nt_s = 0.1\n[grid]\nk_a = [2.0]\n"
+    res = app_sweep.run_spec(_write(tmp_path, text), str(tmp_path / "sq"), progress=False)
+    m = simulate(Config(trajectory="square", T=0.3), default_params("square", t_s=0.1)).metrics
+    for k in METRIC_NAMES:
+        assert res.arrays[k][0] == pytest.approx(m[k], rel=1e-12, abs=0), k
+    assert res.meta["n_steps"] == 1200
+
+
+def test_shipped_spec_by_name_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert app_sweep.load_spec("fig8_9.toml").n == 289
+    with pytest.raises(ValueError, match="cannot read spec 'nope.toml'"):
+        app_sweep.load_spec("nope.toml")
+
+
+def test_core_is_pure():
+    """The core module imports no file, print, progress or plotting machinery, nor the shell."""
+    import ast
+    tree = ast.parse(open(sweep.__file__, encoding="utf-8").read())
+    # run_sweep_cli: the transitional shim for cli.py (goes when cli calls ukjax.app.sweep.run)
+    body = [n for n in tree.body if getattr(n, "name", None) != "run_sweep_cli"]
+    names = set()
+    for node in (n for top in body for n in ast.walk(top)):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            names.add(node.module.split(".")[0])
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("app"):
+            names.add("app (shell)")
+        elif isinstance(node, ast.Call) and getattr(node.func, "id", None) in ("print", "open"):
+            names.add(node.func.id + "()")
+    bad = names & {"os", "sys", "pathlib", "tqdm", "matplotlib", "argparse", "shutil", "tempfile", "print()", "open()", "app (shell)"}
+    assert not bad, bad
 
 
 # ---------------------------------------------------------------- results
@@ -161,7 +242,7 @@ def test_any_grid_point_equals_simulate(done):
     spec = res.spec
     cfg = Config(trajectory="circle", controller="arc", T=0.5, dt=1e-3)
     for (i, j, s) in [(0, 0, 0), (2, 1, 1), (1, 2, 0)]:
-        p = default_params("circle", k_c=6.0, k_a=spec.grid["k_a"][i], k_b=spec.grid["k_b"][j],
+        p = default_params("circle", k_c=6.0, t_s=0.25, k_a=spec.grid["k_a"][i], k_b=spec.grid["k_b"][j],
                            dm=res.arrays["dm"][s])
         m = simulate(cfg, p).metrics
         for k in METRIC_NAMES:
@@ -182,17 +263,17 @@ def test_resume_gives_identical_results(done, tmp_path, monkeypatch):
 
     monkeypatch.setattr(batch, "run_chunk", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        sweep.run_spec(path, out, chunk=2, progress=False)
+        app_sweep.run_spec(path, out, chunk=2, progress=False)
     kept = sorted(f for f in os.listdir(os.path.join(out, "chunks")) if f.startswith("chunk_"))
     assert kept == ["chunk_000000.npz", "chunk_000001.npz"]  # finished chunks survive Ctrl-C
     assert not os.path.exists(os.path.join(out, "results.npz"))
     monkeypatch.setattr(batch, "run_chunk", real)
-    res = sweep.run_spec(path, out, chunk=2, progress=False, resume=True)
+    res = app_sweep.run_spec(path, out, chunk=2, progress=False, resume=True)
     assert res.meta["resumed_chunks"] == 2 and res.meta["computed_rollouts"] == 18 - 8
     for k in METRIC_NAMES:
         np.testing.assert_array_equal(res.arrays[k], full.arrays[k], err_msg=k)
     # resuming a finished sweep runs nothing and changes nothing
-    again = sweep.run_spec(path, out, chunk=2, progress=False, resume=True)
+    again = app_sweep.run_spec(path, out, chunk=2, progress=False, resume=True)
     assert again.meta["computed_rollouts"] == 0
     np.testing.assert_array_equal(again.arrays["e_rms"], full.arrays["e_rms"])
 
@@ -202,7 +283,7 @@ def test_resume_refuses_another_spec(done, tmp_path):
     other = _write(tmp_path, SPEC.replace("k_c = 6.0", "k_c = 7.0"))
     before = {f: os.path.getmtime(os.path.join(out, f)) for f in os.listdir(out) if os.path.isfile(os.path.join(out, f))}
     with pytest.raises(ValueError, match="different spec"):
-        sweep.run_spec(other, out, chunk=2, progress=False, resume=True)
+        app_sweep.run_spec(other, out, chunk=2, progress=False, resume=True)
     after = {f: os.path.getmtime(os.path.join(out, f)) for f in os.listdir(out) if os.path.isfile(os.path.join(out, f))}
     assert before == after
 
@@ -210,7 +291,7 @@ def test_resume_refuses_another_spec(done, tmp_path):
 # ---------------------------------------------------------------- reductions and heatmaps
 
 def _toy_spec():
-    return sweep.load_spec({"sweep": {}, "grid": {"k_a": [1.0, 2.0], "k_b": [0.1, 0.2, 0.3], "k_c": [4.0, 8.0]}})
+    return sweep.parse_spec({"sweep": {}, "grid": {"k_a": [1.0, 2.0], "k_b": [0.1, 0.2, 0.3], "k_c": [4.0, 8.0]}})
 
 
 def test_reduce_map_excludes_diverged():
@@ -236,7 +317,7 @@ def test_reduce_map_excludes_diverged():
 
 
 def test_heatmap_marks_diverged_cells_and_log_axes():
-    spec = sweep.load_spec({"sweep": {}, "grid": {"k_a": {"start": 0.1, "stop": 10.0, "num": 3, "scale": "log"},
+    spec = sweep.parse_spec({"sweep": {}, "grid": {"k_a": {"start": 0.1, "stop": 10.0, "num": 3, "scale": "log"},
                                                   "k_b": [0.1, 0.2]}})
     vals = np.array([[1.0, 2.0, np.nan], [3.0, 4.0, 5.0]])
     nd = np.array([[0, 0, 1], [0, 1, 0]])
@@ -258,6 +339,8 @@ def test_sweep_with_divergence_and_sensitivity(tmp_path):
 [sweep]
 T = 0.3
 max_state = 3.0
+[fixed]
+t_s = 0.1
 [grid]
 x0 = [1.05, 5.0]
 k_a = [1.0, 2.0]
@@ -266,7 +349,7 @@ x = "x0"
 y = "k_a"
 metric = "e_rms"
 """
-    res = sweep.run_spec(_write(tmp_path, text), str(tmp_path / "o"), progress=False, sensitivity=True)
+    res = app_sweep.run_spec(_write(tmp_path, text), str(tmp_path / "o"), progress=False, sensitivity=True)
     assert res.arrays["diverged"].tolist() == [[False, False], [True, True]]
     assert res.meta["n_diverged"] == 2
     for k in METRIC_NAMES:

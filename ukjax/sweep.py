@@ -1,41 +1,37 @@
-"""Sweep specs (TOML), grids and Monte Carlo samples, chunked resumable runs, results files.
+"""Sweep specs as data: parsing and validation, grid rows, Monte Carlo samples, reductions.
+
+The pure core of ``ukjax sweep`` (no files, no printing, no progress bars, no figures; the shell
+in ukjax/app/sweep.py reads the spec file, runs the chunks, writes the results and heatmaps).
 
 A spec (see sweeps/*.toml and the README) names a trajectory and controller ([sweep]), fixed
 parameters ([fixed]), grid axes ([grid]: lists or ranges), an optional Monte Carlo sample of
 uncertain parameters crossed with the grid ([random]) and heatmaps ([[heatmap]]). Rollouts are
-the rows of the flattened grid (C order, the sample index last); batch.py runs them chunk by
-chunk. Each finished chunk is written atomically to DIR/chunks/, so an interrupted sweep keeps
-its work and ``--resume`` finishes it with results identical to an uninterrupted run.
+the rows of the flattened grid (C order, the sample index last); batch.py runs them chunk by chunk.
 
-Outputs in DIR: results.npz, results.csv, meta.json, one PNG per heatmap, a copy of the spec.
-
-Library use: ``run_spec(spec_or_path, out_dir)`` returns a SweepResult (arrays as in
-results.npz, meta as in meta.json, figure paths); ``figs_8_9(out_dir)`` runs sweeps/fig8_9.toml
-and writes fig08.png and fig09.png (``ukjax reproduce``); ``spec_path(name)`` finds a shipped
-spec in the repository's sweeps/ folder.
+Library use: ``parse_spec(dict)`` or ``parse_toml(text)`` give a validated Spec;
+``row_values(spec, start, stop)`` the parameter values of rollouts [start, stop) and
+``base_params(spec)`` the rest, for ``batch.run_batch``; ``shape_results`` turns the flat
+outputs into arrays shaped like the grid; ``reduce_map`` and ``heatmap_panels`` give the data
+of a heatmap. A spec that omits dt runs at the trajectory's default step (params.default_dt),
+as ``ukjax simulate`` does.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import math
-import os
-import platform
-import sys
-import time
 import tomllib
-from pathlib import Path
 from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .params import PARAM_NAMES, default_params, validate
-from .sim import METRIC_NAMES, Config
+from .params import PARAM_NAMES, default_params, unused_params, validate
+from .sim import METRIC_NAMES, Config, check_run
 
 TABLES = ("sweep", "fixed", "grid", "random", "heatmap")
 SWEEP_KEYS = ("trajectory", "controller", "gamma", "T", "dt", "max_state")
 REDUCE = ("min", "mean", "max")
-#: metrics a heatmap may show (every float metric of sim.rollout)
+#: metrics a heatmap may show (every float metric of a batch: sim.rollout's and the objective)
 FLOAT_METRICS = tuple(m for m in METRIC_NAMES if m != "diverged") + ("objective",)
 
 #: units of the parameters and metrics, for axis labels
@@ -45,7 +41,7 @@ UNITS = {
     "k_b": "1/s", "lam": "1/s", "alpha0": "-", "Kp": "1/s$^2$", "Ki": "1/s$^3$", "Kd": "1/s",
     "t_s": "s", "x0": "m", "y0": "m", "theta0": "rad", "vx0": "m/s", "vy0": "m/s", "omega0": "rad/s",
     "e_x_rms": "m", "e_y_rms": "m", "e_rms": "m", "e_ss_rms": "m", "e_max": "m",
-    "U_A_rms": "V", "U_B_rms": "V", "U_C_rms": "V", "alpha_max": "-", "objective": "-",
+    "U_A_rms": "V", "U_B_rms": "V", "U_C_rms": "V", "U_peak": "V", "alpha_max": "-", "objective": "-",
 }
 
 
@@ -58,7 +54,8 @@ class Spec(NamedTuple):
     random: Optional[dict]  # {'n', 'seed', 'dists': {name: (kind, a, b)}} or None
     heatmaps: tuple      # dicts: x, y, metric, reduce, at, name
     resolved: dict       # JSON-able resolved spec (meta.json, fingerprint)
-    text: Optional[str]  # the TOML text as given (copied beside the results)
+    text: Optional[str]  # the TOML text as given (copied beside the results), or None
+    warnings: tuple = ()  # one-line messages for the user (e.g. a [fixed] value the controller ignores)
 
     @property
     def axes(self) -> tuple:
@@ -220,29 +217,65 @@ def _heatmap(i, h, grid):
     return dict(x=x, y=y, metric=metric, reduce=reduce, at=at_idx, name=name)
 
 
-def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> Spec:
-    """Read and validate a sweep spec.
+def _check_run_window(cfg: Config, fixed: dict, values: dict) -> None:
+    """t_s >= T leaves no steady-state window (e_max = e_ss_rms = 0, a "perfect" run): every
+    t_s that can occur (fixed, default, or the largest grid or sampled value) must be < T."""
+    base = default_params(cfg.constraint, **fixed)
+    t_s = float(np.max(values["t_s"])) if "t_s" in values else base.t_s
+    try:
+        check_run(cfg, base._replace(t_s=t_s))
+    except ValueError as err:
+        raise ValueError(f"spec: {err}") from None
+
+
+def _warn_unused(cfg: Config, fixed: dict, grid: dict, random: Optional[dict]) -> list:
+    """Parameters the controller ignores: an error on a grid axis (the same rollouts repeated),
+    a warning for [fixed] and [random] entries."""
+    ctrl = cfg.controller
+    for name in unused_params(ctrl, grid):
+        raise ValueError(f"[grid] {name}: not used by the {ctrl} controller (a grid axis over it "
+                         "would repeat the same rollouts)")
+    out = []
+    for table, names in (("fixed", fixed), ("random", random["dists"] if random else {})):
+        unused = unused_params(ctrl, names)
+        if unused:
+            out.append(f"[{table}] {', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
+                       f"the {ctrl} controller (set, but ignored)")
+    return out
+
+
+def parse_toml(text: str, *, source: str = "spec", T: Optional[float] = None,
+               dt: Optional[float] = None) -> Spec:
+    """Parse and validate the TOML text of a sweep spec (see ``parse_spec``).
 
     Args:
-      spec: path of a TOML file, or a dict of the same tables.
-      T, dt: override [sweep] T and dt (used by ``ukjax reproduce``).
-    Raises:
-      ValueError: one line naming the problem (unknown table or name, empty list, num < 1, ...).
+      text: the TOML text (kept in Spec.text, so that it can be copied beside the results).
+      source: what to call the text in messages (e.g. "spec 'path.toml'").
     """
-    text = None
-    if isinstance(spec, dict):
-        data = spec
-    else:
-        try:
-            with open(spec, "rb") as f:
-                raw = f.read()
-        except OSError as err:
-            raise ValueError(f"cannot read spec {str(spec)!r}: {err.strerror or err}") from None
-        try:
-            text = raw.decode("utf-8")
-            data = tomllib.loads(text)
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-            raise ValueError(f"spec {str(spec)!r} is not valid TOML: {err}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{source} is not valid TOML: {err}") from None
+    return parse_spec(data, T=T, dt=dt, text=text)
+
+
+def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = None,
+               text: Optional[str] = None) -> Spec:
+    """Validate a sweep spec given as a dict of its tables.
+
+    Args:
+      data: {"sweep": {...}, "fixed": {...}, "grid": {...}, "random": {...}, "heatmap": [...]}.
+      T, dt: override [sweep] T and dt (``ukjax reproduce`` uses them). Without either, dt is
+        the trajectory's default (params.default_dt), as in ``ukjax simulate``.
+      text: the TOML text the dict came from, if any (kept in Spec.text).
+    Returns:
+      Spec; Spec.warnings lists what is valid but probably not meant (unused parameters).
+    Raises:
+      ValueError: one line naming the table and key (unknown table or name, empty list,
+        num < 1, a grid axis the controller ignores, t_s >= T, ...).
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"spec: expected a table of tables, got {type(data).__name__}")
     unknown = sorted(set(data) - set(TABLES))
     if unknown:
         raise ValueError(f"spec: unknown table [{unknown[0]}]; known: {', '.join(TABLES)}")
@@ -263,8 +296,9 @@ def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> Sp
         cfg_kw["T"] = float(T)
     if dt is not None:
         cfg_kw["dt"] = float(dt)
+    cfg_kw.setdefault("dt", None)  # Config resolves params.default_dt(trajectory)
     cfg = Config(**cfg_kw)
-    trajectory = cfg.trajectory
+    trajectory = cfg.constraint
 
     fixed_t = data.get("fixed", {})
     grid_t = data.get("grid", {})
@@ -303,7 +337,10 @@ def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> Sp
         random = dict(n=n, seed=seed, dists=dists)
     if not grid and random is None:
         raise ValueError("spec: [grid] needs at least one parameter (or give a [random] table)")
-    _check_values(trajectory, fixed, grid, sample_random(random) if random else {})
+    warnings = _warn_unused(cfg, fixed, grid, random)
+    samples = sample_random(random) if random else {}
+    _check_values(trajectory, fixed, grid, samples)
+    _check_run_window(cfg, fixed, dict(grid, **samples))
     if isinstance(heat_t, dict):
         heat_t = [heat_t]
     if not isinstance(heat_t, list):
@@ -313,7 +350,7 @@ def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> Sp
     if len(set(names)) != len(names):
         raise ValueError("spec: two heatmaps have the same name")
     resolved = {
-        "sweep": {"trajectory": trajectory if isinstance(trajectory, str) else trajectory.name,
+        "sweep": {"trajectory": cfg.trajectory_name,
                   "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.T, "dt": cfg.dt,
                   "max_state": cfg.max_state, "n_steps": cfg.n_steps},
         "fixed": fixed,
@@ -323,17 +360,7 @@ def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> Sp
                                                "dists": {k: list(v) for k, v in random["dists"].items()}},
         "heatmap": [dict(h, at={k: float(grid[k][i]) for k, i in h["at"].items()}) for h in heatmaps],
     }
-    return Spec(cfg, fixed, grid, tuple(log_axes), random, heatmaps, resolved, text)
-
-
-def spec_path(name: str) -> str:
-    """Path of a spec shipped in the repository's sweeps/ folder (beside the ukjax package)."""
-    folder = Path(__file__).resolve().parent.parent / "sweeps"
-    path = folder / name
-    if not path.is_file():
-        raise ValueError(f"spec {name!r} not found in {str(folder)!r} (the repository's sweeps/ folder; "
-                         "run from a source checkout or an editable install)")
-    return str(path)
+    return Spec(cfg, fixed, grid, tuple(log_axes), random, heatmaps, resolved, text, tuple(warnings))
 
 
 # ---------------------------------------------------------------- rows of the flattened sweep
@@ -348,183 +375,44 @@ def row_values(spec: Spec, start: int, stop: int, samples: Optional[dict] = None
     return np.stack(cols, axis=1).astype(np.float64)
 
 
+
 def base_params(spec: Spec):
     """Params for the fields that are not swept: project defaults for the trajectory + [fixed]."""
-    name = spec.cfg.trajectory if isinstance(spec.cfg.trajectory, str) else spec.cfg.trajectory.name
-    return default_params(name, **spec.fixed)
+    return default_params(spec.cfg.constraint, **spec.fixed)
 
 
-# ---------------------------------------------------------------- running, resuming, files
+def even_chunk(n: int, chunk: Optional[int], n_devices: int, default: int) -> int:
+    """Rollouts per device per chunk: as many chunks as ``chunk`` (default ``default``) needs,
+    then evened out so the last one is not mostly padding (2304 rollouts on 2 devices with
+    chunk 1024: 2 chunks of 576 per device, not 1024 + 128).
 
-def _dtype_name() -> str:
+    Raises:
+      ValueError: chunk < 1.
+    """
+    want = default if chunk is None else chunk
+    if isinstance(want, bool) or not isinstance(want, (int, np.integer)) or want < 1:
+        raise ValueError(f"chunk must be an integer >= 1, got {want!r}")
+    return math.ceil(n / (math.ceil(n / (want * n_devices)) * n_devices))
+
+
+def dtype_name() -> str:
+    """The float type rollouts run in ('float64' or 'float32', from JAX's x64 setting)."""
     import jax.numpy as jnp
     return str(jnp.dtype(jnp.result_type(float)))
 
 
-def fingerprint(spec: Spec, sensitivity: bool) -> str:
+def fingerprint(spec: Spec, sensitivity: bool, dtype: Optional[str] = None) -> str:
     """Identity of a sweep's results: the resolved spec (heatmaps aside), precision, sensitivity."""
     key = {k: v for k, v in spec.resolved.items() if k != "heatmap"}
-    key.update(dtype=_dtype_name(), sensitivity=bool(sensitivity))
+    key.update(dtype=dtype or dtype_name(), sensitivity=bool(sensitivity))
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
-class SweepResult(NamedTuple):
-    """What ``run_spec`` returns."""
-    spec: Spec
-    arrays: dict         # as saved in results.npz
-    meta: dict           # as saved in meta.json
-    figures: list        # paths of the PNGs written
+# ---------------------------------------------------------------- results
 
-
-def _chunk_file(out_dir, i):
-    return os.path.join(out_dir, "chunks", f"chunk_{i:06d}.npz")
-
-
-def _load_npz(path):
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _read_state(out_dir):
-    path = os.path.join(out_dir, "chunks", "state.json")
-    if not os.path.exists(path):
-        return None
-    try:
-        with open(path, encoding="utf-8") as f:
-            state = json.load(f)
-        if not isinstance(state, dict):
-            raise ValueError
-        return state
-    except (OSError, ValueError):
-        raise ValueError(f"--resume: {path!r} is unreadable; not a sweep folder of this tool?") from None
-
-
-def _chunk_done(out_dir, i, fp, start, stop):
-    path = _chunk_file(out_dir, i)
-    if not os.path.exists(path):
-        return False
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return str(z["__fingerprint"]) == fp and int(z["__start"]) == start and int(z["__stop"]) == stop
-    except (OSError, ValueError, KeyError):
-        return False  # a damaged chunk is simply run again
-
-
-def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int] = None,
-             chunk: Optional[int] = None, sensitivity: bool = False, progress: bool = True,
-             T: Optional[float] = None, dt: Optional[float] = None, log=None) -> SweepResult:
-    """Run a sweep spec and write results.npz, results.csv, meta.json, heatmaps and the spec copy.
-
-    Args:
-      spec: TOML path, dict, or a Spec from ``load_spec``.
-      out_dir: output folder (created).
-      resume: skip the chunks already in out_dir/chunks (same spec required).
-      devices, chunk: devices to shard over and rollouts per device per chunk (batch.py).
-      sensitivity: also d metric / d grid parameter at every point (forward mode).
-      progress: tqdm bar on stderr.
-      T, dt: override the spec's horizon and step.
-      log: callable for one-line messages (default: none).
-    Returns:
-      SweepResult(spec, arrays, meta, figures).
-    """
-    from . import batch
-    from .app import files
-    import jax
-
-    t_start = time.perf_counter()
-    if not isinstance(spec, Spec):
-        spec = load_spec(spec, T=T, dt=dt)
-    files.check_writable(out_dir)
-    fp = fingerprint(spec, sensitivity)
-    state = _read_state(out_dir) if resume else None
-    if state is not None and state.get("fingerprint") != fp:
-        raise ValueError(f"--resume: {out_dir!r} holds a sweep of a different spec, precision or "
-                         "--sensitivity setting; use another --out")
-    wrt = tuple(spec.grid) if sensitivity else ()
-    n_dev = batch.device_mesh(devices).size
-    # as many chunks as the requested size needs, then evened out so the last one is not
-    # mostly padding (2304 rollouts on 2 devices: 2 chunks of 576 per device, not 1024 + 128)
-    want = batch.DEFAULT_CHUNK if chunk is None else chunk
-    if want >= 1:
-        chunk = math.ceil(spec.n / (math.ceil(spec.n / (want * n_dev)) * n_dev))
-    runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
-    rows = int(state["chunk_rows"]) if state is not None else runner.rows
-    if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
-        runner = batch.make_runner(spec.cfg, spec.swept, math.ceil(rows / n_dev), devices, wrt)
-    writer = jax.process_index() == 0
-    chunks_dir = os.path.join(out_dir, "chunks")
-    if writer:
-        files.ensure_dir(chunks_dir)
-        if state is None:  # a fresh run: clear the chunks of an older sweep in this folder
-            for f in os.listdir(chunks_dir):
-                if f.startswith("chunk_") and f.endswith(".npz"):
-                    os.remove(os.path.join(chunks_dir, f))
-            files.write_json(os.path.join(chunks_dir, "state.json"),
-                             {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
-    n, samples = spec.n, sample_random(spec.random) if spec.random else None
-    n_chunks = math.ceil(n / rows)
-    done = {i for i in range(n_chunks) if resume and _chunk_done(out_dir, i, fp, i * rows, min(n, (i + 1) * rows))}
-    if done and log:
-        log(f"resuming: {len(done)} of {n_chunks} chunks already done")
-    t_run = time.perf_counter()
-    computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
-    for b in batch.run_batch(spec.cfg, base_params(spec), lambda a, z: row_values(spec, a, z, samples), n,
-                             spec.swept, runner=runner, chunk_rows=rows, skip=done.__contains__,
-                             progress=progress):
-        computed += b.stop - b.start
-        if first is None:
-            first = (computed, time.perf_counter() - t_run)
-        if writer:
-            extra = {"__fingerprint": np.array(fp), "__start": np.array(b.start), "__stop": np.array(b.stop)}
-            files.write_npz(_chunk_file(out_dir, b.index), **b.outputs, **extra)
-    run_s = time.perf_counter() - t_run
-    # on several hosts every process runs every chunk; process 0 alone writes and reads files
-    arrays = assemble(spec, out_dir, n_chunks, rows, samples) if writer else {}
-    wall = time.perf_counter() - t_start
-    steps = computed * spec.cfg.n_steps
-    meta = {
-        "spec": spec.resolved, "fingerprint": fp,
-        "versions": _versions(), "dtype": _dtype_name(),
-        "devices": [str(d) for d in runner.mesh.devices.flat], "n_devices": int(runner.mesh.size),
-        "platform": jax.devices()[0].platform, "processes": jax.process_count(),
-        "chunk": runner.rows // runner.mesh.size, "chunk_rows": rows, "n_chunks": n_chunks,
-        "resumed_chunks": len(done), "sensitivity": bool(sensitivity),
-        "rollouts": n, "computed_rollouts": computed, "n_steps": spec.cfg.n_steps,
-        "wall_s": wall, "run_s": run_s,
-        "rollout_steps_per_s": steps / wall if computed else None,
-        "rollout_steps_per_s_run": steps / run_s if computed else None,
-        # after the first chunk (which includes compiling): the steady rate of a long sweep
-        "rollout_steps_per_s_steady": ((computed - first[0]) * spec.cfg.n_steps / (run_s - first[1])
-                                       if first and computed > first[0] else None),
-        "first_chunk_s": first[1] if first else None,
-        "n_diverged": int(np.count_nonzero(arrays["diverged"])) if writer else None,
-    }
-    figures = []
-    if writer:
-        write_results(spec, out_dir, arrays, meta, samples)
-        figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
-        meta["wall_s"] = time.perf_counter() - t_start
-        if computed:
-            meta["rollout_steps_per_s"] = steps / meta["wall_s"]
-        files.write_json(os.path.join(out_dir, "meta.json"), meta)
-    return SweepResult(spec, arrays, meta, figures)
-
-
-def assemble(spec: Spec, out_dir: str, n_chunks: int, rows: int, samples=None) -> dict:
-    """Read the chunk files back into arrays shaped like the sweep (results.npz layout)."""
-    flat = None
-    for i in range(n_chunks):
-        path = _chunk_file(out_dir, i)
-        try:
-            z = _load_npz(path)
-        except (OSError, ValueError) as err:
-            raise OSError(f"cannot read chunk file {path!r}: {err}") from None
-        out = {k: v for k, v in z.items() if not k.startswith("__")}
-        if flat is None:
-            flat = {k: np.empty(spec.n, dtype=v.dtype) for k, v in out.items()}
-        a, b = int(z["__start"]), int(z["__stop"])
-        for k, v in out.items():
-            flat[k][a:b] = v
+def shape_results(spec: Spec, flat: dict, samples: Optional[dict] = None) -> dict:
+    """The results.npz arrays: grid axes, sample index and sampled values, 'axes', and every
+    output of ``flat`` ({name: (spec.n,) array} in row order) reshaped to spec.shape."""
     arrays = {k: np.asarray(v) for k, v in spec.grid.items()}
     if spec.random:
         arrays["sample"] = np.arange(spec.random["n"])
@@ -532,16 +420,8 @@ def assemble(spec: Spec, out_dir: str, n_chunks: int, rows: int, samples=None) -
         arrays.update({k: samples[k] for k in spec.random["dists"]})
     arrays["axes"] = np.array(spec.axes)
     for k, v in flat.items():
-        arrays[k] = v.reshape(spec.shape)
+        arrays[k] = np.asarray(v).reshape(spec.shape)
     return arrays
-
-
-def _versions():
-    import jax
-    import jaxlib
-    from . import __version__
-    return {"ukjax": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-            "numpy": np.__version__, "python": platform.python_version()}
 
 
 def output_names(arrays: dict) -> list:
@@ -550,34 +430,24 @@ def output_names(arrays: dict) -> list:
     return names + sorted(k for k in arrays if k.startswith("d_"))
 
 
-def write_results(spec: Spec, out_dir: str, arrays: dict, meta: dict, samples=None) -> None:
-    """results.npz, results.csv (one row per rollout) and the spec copy."""
-    from .app import files
-    files.write_npz(os.path.join(out_dir, "results.npz"), **arrays)
-    outs = output_names(arrays)
-    param_cols = list(spec.grid) + (["sample"] + list(spec.random["dists"]) if spec.random else [])
-    header = ",".join(param_cols + outs)
-    path = os.path.join(out_dir, "results.csv")
-    step = 65536
-    with files.atomic_path(path, suffix=".csv") as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(header + "\n")
-            for a in range(0, spec.n, step):
-                b = min(spec.n, a + step)
-                idx = np.unravel_index(np.arange(a, b), spec.shape)
-                cols = [spec.grid[k][i] for k, i in zip(spec.grid, idx)]
-                if spec.random:
-                    cols.append(idx[-1])
-                    cols += [arrays[k][idx[-1]] for k in spec.random["dists"]]
-                cols += [arrays[k].reshape(-1)[a:b].astype(float) for k in outs]
-                np.savetxt(f, np.stack(cols, axis=1), delimiter=",", fmt="%.10g")
-    if spec.text is not None:
-        files.write_text(os.path.join(out_dir, "spec.toml"), spec.text)
-    else:
-        files.write_json(os.path.join(out_dir, "spec.json"), spec.resolved)
+def table_columns(spec: Spec, arrays: dict) -> list:
+    """Column names of the tidy table (results.csv): grid axes, sample and sampled values, outputs."""
+    params = list(spec.grid) + (["sample"] + list(spec.random["dists"]) if spec.random else [])
+    return params + output_names(arrays)
 
 
-# ---------------------------------------------------------------- heatmaps
+def table_rows(spec: Spec, arrays: dict, start: int, stop: int) -> np.ndarray:
+    """Rows [start, stop) of the tidy table, one per rollout, columns as ``table_columns``."""
+    idx = np.unravel_index(np.arange(start, stop), spec.shape)
+    cols = [spec.grid[k][i] for k, i in zip(spec.grid, idx)]
+    if spec.random:
+        cols.append(idx[-1])
+        cols += [arrays[k][idx[-1]] for k in spec.random["dists"]]
+    cols += [arrays[k].reshape(-1)[start:stop].astype(float) for k in output_names(arrays)]
+    return np.stack(cols, axis=1)
+
+
+# ---------------------------------------------------------------- heatmaps (data; plots.py draws)
 
 def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str = "mean", at: dict = None):
     """A 2-D map (len(y), len(x)) of output ``name``, diverged rollouts excluded.
@@ -610,7 +480,8 @@ def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str 
     return out, div.sum(axis=-1), np.full(n_good.shape, vals.shape[-1])
 
 
-def _label(name):
+def label_of(name: str) -> str:
+    """Axis label: the name and its unit."""
     u = UNITS.get(name)
     return f"{name} [{u}]" if u else name
 
@@ -625,12 +496,13 @@ def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list) -> list:
             m_u, p_u = UNITS.get(metric, "-"), UNITS.get(param, "-")
             label = f"d {metric} / d {param} [{m_u} / {p_u}]"
         else:
-            label = _label(name)
+            label = label_of(name)
         panels.append(dict(values=vals, n_diverged=ndiv, n_total=ntot, label=label, signed=name.startswith("d_")))
     return panels
 
 
-def _title(spec: Spec, h: dict) -> str:
+def heatmap_title(spec: Spec, h: dict) -> str:
+    """Title line: trajectory, controller, T, and how the other axes were fixed or reduced."""
     others = [a for a in spec.axes if a not in (h["x"], h["y"])]
     parts = [f"{a} = {spec.grid[a][i]:.4g}" for a, i in h["at"].items()]
     rest = [a for a in others if a not in h["at"]]
@@ -641,68 +513,26 @@ def _title(spec: Spec, h: dict) -> str:
     return head + ("; " + "; ".join(parts) if parts else "")
 
 
-def write_heatmaps(spec: Spec, out_dir: str, arrays: dict, sensitivity: bool = False) -> list:
-    """One PNG per [[heatmap]] (and, with sensitivities, one per heatmap and grid parameter)."""
-    from .app import files, plots
-    paths = []
-    for h in spec.heatmaps:
-        kw = dict(x=spec.grid[h["x"]], y=spec.grid[h["y"]], xlabel=_label(h["x"]), ylabel=_label(h["y"]),
-                  xlog=h["x"] in spec.log_axes, ylog=h["y"] in spec.log_axes, title=_title(spec, h))
-        path = os.path.join(out_dir, h["name"] + ".png")
-        files.save_figure(plots.sweep_heatmaps(heatmap_panels(spec, arrays, h, [h["metric"]]), **kw), path)
-        paths.append(path)
-        if sensitivity:
-            for p in spec.grid:
-                name = f"d_{h['metric']}_d_{p}"
-                path = os.path.join(out_dir, f"{h['name']}_d_{p}.png")
-                files.save_figure(plots.sweep_heatmaps(heatmap_panels(spec, arrays, h, [name]), **kw), path)
-                paths.append(path)
-    return paths
+
+def heatmap_axes(spec: Spec, x: str, y: str) -> dict:
+    """Axis arguments of plots.sweep_heatmaps for grid axes x and y: values, labels, log scales."""
+    return dict(x=spec.grid[x], y=spec.grid[y], xlabel=label_of(x), ylabel=label_of(y),
+                xlog=x in spec.log_axes, ylog=y in spec.log_axes)
 
 
-def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = None,
-             progress: bool = False, devices: Optional[int] = None, chunk: Optional[int] = None,
-             sweep_dir: Optional[str] = None) -> dict:
-    """Run sweeps/fig8_9.toml and write fig08.png (alpha_max) and fig09.png (e_rms, e_ss_rms, e_max).
-
-    Args:
-      out_dir: where fig08.png and fig09.png go.
-      T, dt: override the spec's horizon and step.
-      sweep_dir: where the sweep's own files go (default out_dir/sweep_fig8_9).
-    Returns:
-      {'fig08': path, 'fig09': path, 'result': SweepResult}.
-    """
-    from .app import files, plots
-    spec = load_spec(spec_path("fig8_9.toml"), T=T, dt=dt)
-    files.ensure_dir(out_dir)
-    res = run_spec(spec, sweep_dir or os.path.join(out_dir, "sweep_fig8_9"), devices=devices,
-                   chunk=chunk, progress=progress)
-    h = dict(x="k_a", y="k_b", reduce="mean", at={})
-    kw = dict(x=spec.grid["k_a"], y=spec.grid["k_b"], xlabel=_label("k_a"), ylabel=_label("k_b"),
-              xlog="k_a" in spec.log_axes, ylog="k_b" in spec.log_axes)
-    out = {"result": res}
-    for fig, names, title in (("fig08", ["alpha_max"], "Fig. 8: effect of k_a and k_b on max alpha"),
-                              ("fig09", ["e_rms", "e_ss_rms", "e_max"], "Fig. 9: effect of k_a and k_b on the tracking error")):
-        path = os.path.join(out_dir, f"{fig}.png")
-        files.save_figure(plots.sweep_heatmaps(heatmap_panels(spec, res.arrays, h, names),
-                                               title=f"{title}\n{_title(spec, h)}", **kw), path)
-        out[fig] = path
+def heatmap_outputs(spec: Spec, h: dict, sensitivity: bool = False) -> list:
+    """(file stem, [output name]) of each figure a [[heatmap]] gives: the metric, and with
+    sensitivities one per grid parameter (d metric / d parameter)."""
+    out = [(h["name"], [h["metric"]])]
+    if sensitivity:
+        out += [(f"{h['name']}_d_{p}", [f"d_{h['metric']}_d_{p}"]) for p in spec.grid]
     return out
 
 
-# ---------------------------------------------------------------- CLI
+# ---------------------------------------------------------------- transitional
 
-def run_sweep_cli(args) -> None:
-    """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]``."""
-    spec = load_spec(args.spec)
-    if args.chunk is not None and args.chunk < 1:
-        raise ValueError(f"--chunk must be >= 1, got {args.chunk}")
-    log = lambda msg: print(f"ukjax sweep: {msg}", file=sys.stderr)
-    res = run_spec(spec, args.out, resume=args.resume, devices=args.devices, chunk=args.chunk,
-                   sensitivity=args.sensitivity, progress=not args.no_progress, log=log)
-    m = res.meta
-    rate = m["rollout_steps_per_s"]
-    rate_s = f"{rate / 1e6:.2f} M rollout-steps/s" if rate else "nothing left to run"
-    print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged) "
-          f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
-          f"({m['n_devices']} {m['platform']} devices x chunk {m['chunk']}, {m['dtype']}); wrote {args.out}")
+def run_sweep_cli(args):
+    """Transitional shim for cli.py (removed when cli calls ukjax.app.sweep.run directly)."""
+    from .app.sweep import run  # noqa: the shell; this import goes with the shim
+    return run(args.spec, args.out, resume=args.resume, devices=args.devices, chunk=args.chunk,
+               x32=args.x32, sensitivity=args.sensitivity, no_progress=args.no_progress)
