@@ -5,6 +5,13 @@ time (evaluated inside the ODE right-hand side) and the ODE is solved with
 scipy's solve_ivp at tight tolerance, then sampled on the grid t_k = k dt.
 
 State vector y = [q (3), q_dot (3), alpha (1 or 3), z (3)].
+
+Trajectories: "circle" and "square" are planar servo constraints A = [I2 0],
+c = xd_dot - lam (x - x_d) (closed forms, constant nominal matrices); "unicycle" is a
+non-planar constraint A(theta) q_dot = c (drive forward at V, no lateral slip, yaw rate W)
+that goes through the general law with its b derived by hand (``unicycle_constraint``).
+The true plant has m(t) = m + dm sin t, T1 (1 + dT1), T2 (1 + dT2) and a constant external
+generalised force (fx, fy, ftheta); the controller knows m, T1, T2 only.
 """
 import math
 
@@ -21,7 +28,10 @@ DEFAULTS = dict(
 INITIAL = {
     "circle": dict(x0=1.05, y0=0.95, theta0=np.pi / 6, vx0=0.1, vy0=0.06, omega0=-0.02),
     "square": dict(x0=1.1, y0=0.1, theta0=np.pi / 6, vx0=0.1, vy0=0.1, omega0=-0.02),
+    # starts on the unicycle constraint: heading 0, forward speed V, yaw rate W
+    "unicycle": dict(x0=1.0, y0=0.5, theta0=0.0, vx0=0.5, vy0=0.0, omega0=1.0),
 }
+UNI_V, UNI_W = 0.5, 1.0  # unicycle forward speed [m/s] and yaw rate [rad/s]
 A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
@@ -50,7 +60,26 @@ def desired(traj, t, sgn=None):
         return (np.array([sc * c * c, ss * s * s]),
                 np.array([-2 * sc * s * c, 2 * ss * s * c]),
                 np.array([-2 * sc * (c * c - s * s), 2 * ss * (c * c - s * s)]))
+    if traj == "unicycle":
+        # the ideal motion from (1, 0.5, 0): theta = W t, (X, Y)_dot = V (cos theta, sin theta)
+        r, w = UNI_V / UNI_W, UNI_W
+        return (np.array([1.0 + r * np.sin(w * t), 0.5 + r * (1.0 - np.cos(w * t))]),
+                np.array([UNI_V * np.cos(w * t), UNI_V * np.sin(w * t)]),
+                np.array([-UNI_V * w * np.sin(w * t), UNI_V * w * np.cos(w * t)]))
     raise ValueError(f"unknown trajectory {traj!r}")
+
+
+def unicycle_constraint(q, qd):
+    """(A, c, b) of the unicycle constraint A(theta) q_dot = c at (q, q_dot).
+
+    A = [[cos, sin, 0], [-sin, cos, 0], [0, 0, 1]] (body-frame velocity), c = (V, 0, W).
+    By hand: dc/dt = 0 and dA/dt = theta_dot [[-sin, cos, 0], [-cos, -sin, 0], [0, 0, 0]], so
+    b = dc/dt - (dA/dt) q_dot = theta_dot (sin u - cos v, cos u + sin v, 0).
+    """
+    s, c = np.sin(q[2]), np.cos(q[2])
+    u, v, w = qd
+    A_ = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return A_, np.array([UNI_V, 0.0, UNI_W]), np.array([w * (s * u - c * v), w * (c * u + s * v), 0.0])
 
 
 def nominal(p):
@@ -70,13 +99,21 @@ def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=N
     xd, xd_dot, xd_ddot = desired(traj, t, sgn)
     alpha_dot = np.zeros_like(alpha)
     z_dot = np.zeros(3)
-    if controller == "arc":
+    if controller == "arc" and traj == "unicycle":
+        # the general law: A depends on q, so every matrix is formed and solved here
+        A_, c, b = unicycle_constraint(q, qd)
+        ups = A_ @ qd - c
+        tau1 = A_.T @ np.linalg.solve(A_ @ Minv @ A_.T, b + A_ @ Minv @ (Cbar @ qd))  # eq. (15)
+        W = Mbar @ A_.T @ np.linalg.inv(A_ @ A_.T) / p["Omega"]  # Omega = Omega I (eq. 20)
+    elif controller == "arc":
+        # planar servo constraint A = [I2 0]: the nominal matrices are constant (cached)
         lam = p["lam"]
         c = xd_dot - lam * (q[:2] - xd)
         b = xd_ddot - lam * (qd[:2] - xd_dot)
         ups = A @ qd - c
         tau1 = A.T @ K["S"] @ (b + A @ Minv @ (Cbar @ qd))  # eq. (15), full-rank form
-        tau2 = -p["k_c"] * W @ ups
+    if controller == "arc":
+        tau2 = -p["k_c"] * W @ ups  # eq. (22)
         nq = math.sqrt(qd @ qd)
         if gamma == "eq51":
             gt = (nq + 1.0) ** 2
@@ -87,9 +124,9 @@ def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=N
         else:
             raise ValueError(f"unknown gamma {gamma!r}")
         sigma = ups * Gam
-        tau3 = -W @ sigma * Gam / max(math.sqrt(sigma @ sigma), p["eps"])
+        tau3 = -W @ sigma * Gam / max(math.sqrt(sigma @ sigma), p["eps"])  # eqs. (26)-(28)
         tau = tau1 + tau2 + tau3
-        alpha_dot = p["k_a"] * gt * math.sqrt(ups @ ups) - p["k_b"] * alpha
+        alpha_dot = p["k_a"] * gt * math.sqrt(ups @ ups) - p["k_b"] * alpha  # eq. (29)
     elif controller == "pid":
         e = np.array([xd[0] - q[0], xd[1] - q[1], p["theta0"] - q[2]])
         e_dot = np.array([xd_dot[0] - qd[0], xd_dot[1] - qd[1], -qd[2]])
@@ -175,7 +212,7 @@ def reference_rollout(trajectory="circle", controller="arc", params=None, T=20.0
         e_x_rms=e_x_rms, e_y_rms=e_y_rms, e_rms=math.hypot(e_x_rms, e_y_rms),
         e_ss_rms=math.sqrt(_trapz(en2[ks:], dt) / ((N - ks) * dt)) if ks < N else math.nan,
         e_max=float(np.sqrt(en2[ks:].max())) if ks <= N else math.nan,
-        alpha_max=float(alpha.max()),
+        alpha_max=float(alpha.max()), U_peak=float(np.abs(U).max()),
         t=t, q=q, q_dot=qd, alpha=alpha, U=U,
     )
     for i, name in enumerate("ABC"):
