@@ -2,6 +2,10 @@
 
 q = (X, Y, theta). Wheel speeds V = J(theta) q_dot (eq. 3); motor force F = T1 U - T2 V (eq. 4);
 generalised force J^T F, so  M q_ddot + T2 J^T J q_dot = T1 J^T U  (eq. 7 with G = 0).
+
+The closed loop works on components (structure of arrays): q, q_dot, forces and voltages are
+3-tuples of scalars, so that under vmap each one is a (batch,) array that XLA fuses. The
+functions below also accept (3,) arrays (anything indexable by 0, 1, 2) and return tuples.
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ def wheel_jacobian(theta, L):
     """J(theta) of eq. (3): wheel speeds V = J q_dot. Shape (3, 3); rows are wheels A, B, C.
 
     sin(theta -+ phi) and cos(theta -+ phi) come from sin(theta), cos(theta) by the angle-sum
-    identities: two transcendental evaluations instead of six (they dominate the step's cost).
+    identities: two transcendental evaluations instead of six.
     """
     s, c = jnp.sin(theta), jnp.cos(theta)
     sm, cm, sp, cp = _shifted(s, c)
@@ -39,6 +43,11 @@ def mass_matrix(m, I):
     return jnp.diag(jnp.stack([m, m, jnp.broadcast_to(I, jnp.shape(m))]))
 
 
+def nominal_mass(p):
+    """Diagonal of M_bar = diag(m, m, I), what the controller knows (eq. 8) [kg, kg, kg m^2]."""
+    return (p.m, p.m, p.I)
+
+
 def true_mass(p, t):
     """True mass m(t) = m + dm sin t [kg] (Sec. IV: m_bar = 60, m_tilde = 0.5 sin t)."""
     return p.m + p.dm * jnp.sin(t)
@@ -50,58 +59,58 @@ def damping_matrix(theta, L, T2):
     return T2 * (J.T @ J)
 
 
+def damping_force(q_dot, L, T2):
+    """C q_dot = T2 J^T J q_dot in closed form: (3 T2 / 2) diag(1, 1, 2 L^2) q_dot (eq. 7, phi = pi/3)."""
+    d = 1.5 * T2
+    return (d * q_dot[0], d * q_dot[1], 2.0 * L * L * d * q_dot[2])
+
+
 def input_matrix(theta, L, T1):
     """B = T1 J^T of eq. (7): generalised force tau = B U for wheel voltages U [N/V]."""
     return T1 * wheel_jacobian(theta, L).T
 
 
 def voltages(tau, theta, L, T1):
-    """Wheel voltages U = (T1 J^T)^-1 tau that produce the generalised force tau (J is invertible)."""
-    return jnp.linalg.solve(input_matrix(theta, L, T1), tau)
+    """Wheel voltages U = (T1 J^T)^-1 tau that produce the generalised force tau [V].
 
-
-def plant_acceleration(p, t, q, q_dot, U):
-    """True plant q_ddot at time t for voltages U (eq. 7 with the uncertain mass and motor).
-
-    M(t) = diag(m(t), m(t), I); true T1, T2 are the nominal ones times (1 + dT1), (1 + dT2);
-    (fx, fy, ftheta) is a constant external generalised force.
+    Closed form: (T1 J^T)^-1 = J (J^T J)^-1 / T1 with J^T J = diag(3/2, 3/2, 3 L^2), so
+    U = J(theta) diag(2/3, 2/3, 1/(3 L^2)) tau / T1. Returns (U_A, U_B, U_C).
     """
-    J = wheel_jacobian(q[2], p.L)
-    force = (1.0 + p.dT1) * p.T1 * jnp.sum(J * U[:, None], axis=0)
-    force = force - damping_force(q, q_dot, p.L, (1.0 + p.dT2) * p.T2)
-    force = force + jnp.stack([p.fx, p.fy, p.ftheta])
-    mt = true_mass(p, t)
-    return force / jnp.stack([mt, mt, jnp.broadcast_to(p.I, jnp.shape(mt))])
-
-
-def plant_acceleration_scalars(p, t, q_dot, tau):
-    """``plant_acceleration`` for U = voltages(tau), on components (tuples of scalars in and out).
-
-    T1_true J^T U = (1 + dT1) T1 J^T (T1 J^T)^-1 tau = (1 + dT1) tau exactly, so the hot path
-    never forms J(theta) or U between grid points.
-    """
-    u, v, w = q_dot
-    c, d = 1.0 + p.dT1, 1.5 * (1.0 + p.dT2) * p.T2
-    mt = true_mass(p, t)
-    return ((c * tau[0] - d * u + p.fx) / mt, (c * tau[1] - d * v + p.fy) / mt,
-            (c * tau[2] - 2.0 * p.L * p.L * d * w + p.ftheta) / p.I)
-
-
-def voltages_scalars(tau, theta, L, T1):
-    """``voltages_fast`` on components: U = J(theta) diag(2/3, 2/3, 1/(3 L^2)) tau / T1."""
     s, c = sincos(theta)  # vectorised (numerics.sincos): libm sin/cos were 30% of the step
     sm, cm, sp, cp = _shifted(s, c)
     gx, gy, gth = tau[0] / (1.5 * T1), tau[1] / (1.5 * T1), L * tau[2] / (3.0 * L * L * T1)
     return (-s * gx + c * gy + gth, sm * gx - cm * gy + gth, sp * gx - cp * gy + gth)
 
 
-def damping_force(q, q_dot, L, T2):
-    """T2 J^T J q_dot in closed form: (3 T2 / 2) diag(1, 1, 2 L^2) q_dot (eq. 7, phi = pi/3)."""
-    return 1.5 * T2 * q_dot * jnp.stack([jnp.ones_like(L), jnp.ones_like(L), 2.0 * L * L])
+def motor_force(p, theta, U):
+    """Generalised force of the true motors, T1_true J(theta)^T U (eqs. 4, 7) [N, N, N m]."""
+    s, c = sincos(theta)
+    sm, cm, sp, cp = _shifted(s, c)
+    k = (1.0 + p.dT1) * p.T1
+    return (k * (-s * U[0] + sm * U[1] + sp * U[2]),
+            k * (c * U[0] - cm * U[1] - cp * U[2]),
+            k * p.L * (U[0] + U[1] + U[2]))
 
 
-def voltages_fast(tau, theta, L, T1):
-    """U = (T1 J^T)^-1 tau = J (J^T J)^-1 tau / T1, using J^T J = diag(3/2, 3/2, 3 L^2)."""
-    J = wheel_jacobian(theta, L)
-    d = jnp.stack([jnp.full_like(L, 1.5), jnp.full_like(L, 1.5), 3.0 * L * L])
-    return jnp.sum(J * (tau / d), axis=-1) / T1
+def ideal_motor_force(p, tau):
+    """``motor_force`` for U = voltages(tau) at the same heading, exactly: (1 + dT1) tau.
+
+    T1_true J^T (T1 J^T)^-1 tau = (1 + dT1) tau, so an unlimited actuator needs neither J(theta)
+    nor U between grid points.
+    """
+    k = 1.0 + p.dT1
+    return (k * tau[0], k * tau[1], k * tau[2])
+
+
+def plant_acceleration(p, t, q_dot, force):
+    """True plant q_ddot at time t (eqs. 5-7): M(t) q_ddot = force - C_true q_dot + f_ext.
+
+    Args:
+      p: Params; t: time [s]; q_dot: (X_dot, Y_dot, theta_dot);
+      force: the motors' generalised force T1_true J^T U (``motor_force``) [N, N, N m].
+    M(t) = diag(m(t), m(t), I) with m(t) = m + dm sin t; the true T2 is T2 (1 + dT2);
+    (fx, fy, ftheta) is a constant external generalised force. Returns a 3-tuple.
+    """
+    cx, cy, cth = damping_force(q_dot, p.L, (1.0 + p.dT2) * p.T2)
+    mt = true_mass(p, t)
+    return ((force[0] - cx + p.fx) / mt, (force[1] - cy + p.fy) / mt, (force[2] - cth + p.ftheta) / p.I)

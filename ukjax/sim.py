@@ -1,30 +1,29 @@
-"""One rollout: static Config, ODE state, one RK4 step, lax.scan, Table-2 metric accumulators.
+"""One rollout, the public entry points: static Config, rollout (pure, jit/vmap/grad it) and
+simulate (one jit, Python results).
 
-Everything here is written for a single rollout; batch.py vmaps it. The controller is evaluated
-inside the ODE right-hand side (continuous-time control, as a solve_ivp reference would do).
+The rollout puts the stages together: the closed-loop field (loop.py: sensor, controller,
+actuator, plant), RK4 (integrate.py) and the Table-2 observer (metrics.py). Everything is
+written for a single rollout; batch.py vmaps it.
 """
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import NamedTuple, Optional, Union
 
 import jax
 import numpy as np
 import jax.numpy as jnp
-from jax import lax
 
-from . import control, robot
+from . import control, integrate, loop
+from . import metrics as M
 from . import trajectory as traj
-from .numerics import safe_div, safe_hypot, safe_sqrt
+from .metrics import METRIC_NAMES
 from .objective import objective
 from .params import Params, default_dt, default_params
 
 CONTROLLERS = ("arc", "pid")
 GAMMAS = ("eq51", "eq50")
-METRIC_NAMES = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max",
-                "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "alpha_max", "diverged")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,135 +106,6 @@ def check_run(cfg: Config, p: Params) -> None:
         raise ValueError(f"t_s must be smaller than T, got t_s={t_s:g}, T={cfg.n_steps * cfg.step:g}")
 
 
-class Y(NamedTuple):
-    """ODE state, one scalar per leaf (structure of arrays: under vmap each leaf is one
-    (batch,) array, which XLA:CPU fuses and vectorises far better than (batch, 3) slices)."""
-    q: tuple        # (X [m], Y [m], theta [rad])
-    q_dot: tuple    # (X_dot, Y_dot, theta_dot)
-    alpha: tuple    # alpha_tilde (eq. 29), 1 or 3 components; constant alpha0 under PID
-    z: tuple        # integral of the PID error (zeros under ARC), 3 components
-
-
-class Acc(NamedTuple):
-    """Metric accumulators carried through the scan (trapezoidal sums and running maxima)."""
-    ex2: jax.Array      # integral of e_x^2
-    ey2: jax.Array      # integral of e_y^2
-    u2: tuple           # integrals of U_A^2, U_B^2, U_C^2
-    ess2: jax.Array     # integral of ||e||^2 over t >= t_s
-    e_max: jax.Array    # max ||e|| over t >= t_s
-    alpha_max: jax.Array
-    u_peak: jax.Array   # max over the grid and the wheels of |U_i| (RMS hides start-up spikes)
-
-
-class Carry(NamedTuple):
-    k: jax.Array        # step index (not batched: shared by every rollout of a vmap)
-    y: Y
-    acc: Acc
-    diverged: jax.Array
-    comp: Optional[tuple] = None  # Kahan compensation of the position update (float32 only)
-
-
-def initial_state(cfg: Config, p: Params) -> Y:
-    """Initial ODE state from the parameters x0..omega0 and alpha0."""
-    zero = jnp.zeros_like(p.x0)
-    return Y((p.x0, p.y0, p.theta0), (p.vx0, p.vy0, p.omega0),
-             (p.alpha0 + zero,) * cfg.n_alpha, (zero, zero, zero))
-
-
-def rhs(cfg: Config, p: Params, t, y: Y, with_U: bool = True):
-    """ODE right-hand side of the closed loop. Returns (dy, U) with U the wheel voltages [V].
-
-    with_U=False skips forming U (None is returned): the plant is driven by tau directly,
-    which is exact (robot.plant_acceleration_scalars); RK4 needs U only at grid points.
-    Planar path constraints take the closed-form law on components; any other constraint
-    goes through the general small-matrix law (control.arc).
-    """
-    con = cfg.constraint
-    zeros = lambda leaves: tuple(jnp.zeros_like(a) for a in leaves)
-    if cfg.controller == "arc" and con.planar:
-        tau, alpha_dot, _ = control.arc_planar_scalars(p, con.path, cfg.gamma, t, y.q, y.q_dot, y.alpha)
-        z_dot = zeros(y.z)
-    elif cfg.controller == "arc":
-        tau, alpha_dot, _ = control.arc(p, con, cfg.gamma, t, jnp.stack(y.q), jnp.stack(y.q_dot), jnp.stack(y.alpha))
-        tau, alpha_dot = tuple(tau), tuple(alpha_dot)
-        z_dot = zeros(y.z)
-    else:
-        tau, z_dot = control.pid(p, con, t, y.q, y.q_dot, y.z)
-        alpha_dot = zeros(y.alpha)
-    U = robot.voltages_scalars(tau, y.q[2], p.L, p.T1) if with_U else None
-    q_ddot = robot.plant_acceleration_scalars(p, t, y.q_dot, tau)
-    return Y(y.q_dot, q_ddot, alpha_dot, z_dot), U
-
-
-def tracking_error(cfg: Config, p: Params, t, q):
-    """e = (X - x_d(t), Y - y_d(t)) [m] as two scalars; against the start point when the
-    constraint has no path."""
-    path = cfg.constraint.path
-    ref = path(t) if path is not None else (p.x0, p.y0)
-    return q[0] - ref[0], q[1] - ref[1]
-
-
-def _axpy(a, x, y):
-    return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
-
-
-def _settle_index(cfg: Config, p: Params):
-    return jnp.ceil(p.t_s / cfg.step - 1e-6)
-
-
-def _accumulate(cfg, p, acc: Acc, k, t, y: Y, U, last=False):
-    """Add grid point k (time t) to the trapezoidal sums and maxima."""
-    h = cfg.step
-    ex, ey = tracking_error(cfg, p, t, y.q)
-    en = safe_hypot(ex, ey)
-    ks = _settle_index(cfg, p)
-    kf = k.astype(ex.dtype)
-    w = jnp.where((k == 0) | last, 0.5 * h, h)
-    in_ss = kf >= ks
-    w_ss = jnp.where(in_ss, jnp.where((kf == ks) | last, 0.5 * h, h), 0.0)
-    a_max = functools.reduce(jnp.maximum, y.alpha)
-    return Acc(
-        ex2=acc.ex2 + w * ex * ex,
-        ey2=acc.ey2 + w * ey * ey,
-        u2=tuple(s + w * u * u for s, u in zip(acc.u2, U)),
-        ess2=acc.ess2 + w_ss * en * en,
-        e_max=jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
-        alpha_max=jnp.maximum(acc.alpha_max, a_max),
-        u_peak=jnp.maximum(acc.u_peak, functools.reduce(jnp.maximum, [jnp.abs(u) for u in U])),
-    )
-
-
-def _is_bad(cfg: Config, y: Y):
-    leaves = jax.tree.leaves(y)
-    big = functools.reduce(jnp.maximum, [jnp.abs(a) for a in leaves])
-    return ~(big <= cfg.max_state)  # also true for NaN
-
-
-def step(cfg: Config, p: Params, c: Carry) -> Carry:
-    """One classical RK4 step of the closed loop, with grid point k added to the metrics."""
-    h = cfg.step
-    t = c.k.astype(c.y.q[0].dtype) * h
-    k1, U = rhs(cfg, p, t, c.y)
-    acc = _accumulate(cfg, p, c.acc, c.k, t, c.y, U)
-    k2, _ = rhs(cfg, p, t + 0.5 * h, _axpy(0.5 * h, k1, c.y), with_U=False)
-    k3, _ = rhs(cfg, p, t + 0.5 * h, _axpy(0.5 * h, k2, c.y), with_U=False)
-    k4, _ = rhs(cfg, p, t + h, _axpy(h, k3, c.y), with_U=False)
-    incr = jax.tree.map(lambda a, b, cc, d: (a + 2.0 * b + 2.0 * cc + d) * (h / 6.0), k1, k2, k3, k4)
-    y_new = jax.tree.map(jnp.add, c.y, incr)
-    comp = c.comp
-    if comp is not None:
-        # compensated (Kahan) summation of the position: in float32 the rounding of q + incr
-        # (|q| ~ 1 m, increments ~ 1e-3 m) over 20000 steps moves the micrometre steady-state
-        # errors by ~1.5%; the other leaves are not needed for 1% (measured)
-        inc_c = tuple(a - b for a, b in zip(incr.q, comp))
-        q_new = tuple(a + b for a, b in zip(c.y.q, inc_c))
-        comp = tuple((qn - q) - ic for qn, q, ic in zip(q_new, c.y.q, inc_c))
-        y_new = y_new._replace(q=q_new)
-    diverged = c.diverged | _is_bad(cfg, y_new)
-    y_new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), c.y, y_new)
-    return Carry(c.k + 1, y_new, acc, diverged, comp)
-
-
 class Record(NamedTuple):
     """Decimated trajectory for plots (leading axis: recorded time)."""
     t: jax.Array
@@ -247,78 +117,40 @@ class Record(NamedTuple):
     x_d: jax.Array
 
 
-def _record(cfg, p, c: Carry) -> Record:
-    t = c.k.astype(c.y.q[0].dtype) * cfg.step
-    _, U = rhs(cfg, p, t, c.y)
-    e = jnp.stack(tracking_error(cfg, p, t, c.y.q))
-    q = jnp.stack(c.y.q)
-    return Record(t, q, jnp.stack(c.y.q_dot), jnp.stack(c.y.alpha), jnp.stack(U), e, q[:2] - e)
-
-
-def _scan(cfg: Config, p: Params, carry: Carry):
-    """Run all steps: one scan, or blocks (recording and/or checkpointing) plus a remainder."""
-    n = cfg.n_steps
-    body = lambda c, _: (step(cfg, p, c), None)
-    block = cfg.record_every or cfg.remat_every
-    if not block or block >= n:
-        if cfg.remat_every:
-            body = jax.checkpoint(body)
-        carry, _ = lax.scan(body, carry, None, length=n)
-        return carry, None
-    nb, rem = divmod(n, block)
-
-    def block_fn(c, _):
-        rec = _record(cfg, p, c) if cfg.record_every else None
-        c, _ = lax.scan(body, c, None, length=block)
-        return c, rec
-
-    if cfg.remat_every:
-        block_fn = jax.checkpoint(block_fn)
-    carry, recs = lax.scan(block_fn, carry, None, length=nb)
-    if rem:
-        if cfg.record_every:
-            recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, _record(cfg, p, carry))
-        carry, _ = lax.scan(body, carry, None, length=rem)
-    return carry, recs
-
-
 def rollout(cfg: Config, p: Params):
     """Simulate one closed-loop rollout and return (metrics, record).
+
+    The stages (loop.py) make the vector field; RK4 (integrate.py) calls it; the Table-2
+    observer (metrics.py) sees every grid point.
 
     Args:
       cfg: static Config.
       p: Params (floats or 0-d arrays; the dtype follows jax_enable_x64).
     Returns:
-      metrics: dict of 0-d arrays, keys METRIC_NAMES (the objective is computed from them
-        outside the rollout: objective.objective).
+      metrics: dict of 0-d arrays, keys METRIC_NAMES ('diverged' from the result code; the
+        objective is computed from them outside the rollout: objective.objective).
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
     p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
-    y0 = initial_state(cfg, p)
-    zero = jnp.zeros_like(p.x0)
-    acc0 = Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero)
-    comp0 = tuple(jnp.zeros_like(a) for a in y0.q) if y0.q[0].dtype == jnp.float32 else None
-    carry0 = Carry(jnp.zeros((), jnp.int32), y0, acc0, jnp.zeros((), bool), comp0)
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
         raise ValueError("record_every must be smaller than the number of steps")
-    carry, recs = _scan(cfg, p, carry0)
-    # the last grid point t_N closes the trapezoidal sums
-    tN = carry.k.astype(p.x0.dtype) * cfg.step
-    _, UN = rhs(cfg, p, tN, carry.y)
-    acc = _accumulate(cfg, p, carry.acc, carry.k, tN, carry.y, UN, last=True)
-    if cfg.record_every:
-        recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, _record(cfg, p, carry))
-    T = cfg.n_steps * cfg.step
-    ks = _settle_index(cfg, p)
-    t_ss = (cfg.n_steps - ks) * cfg.step
-    ex, ey = safe_sqrt(acc.ex2 / T), safe_sqrt(acc.ey2 / T)
-    u = [safe_sqrt(a / T) for a in acc.u2]
-    metrics = {
-        "e_x_rms": ex, "e_y_rms": ey, "e_rms": safe_sqrt(ex ** 2 + ey ** 2),
-        "e_ss_rms": safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": acc.e_max,
-        "U_A_rms": u[0], "U_B_rms": u[1], "U_C_rms": u[2], "U_peak": acc.u_peak,
-        "alpha_max": acc.alpha_max, "diverged": carry.diverged,
-    }
+    con = cfg.constraint
+    ctrl = control.make(con, cfg.controller, cfg.gamma)
+    field = loop.vector_field(con, ctrl, p)
+    y0 = loop.initial_state(ctrl, p)
+
+    def record(t, y):
+        _, g = field(t, y, True)
+        q = jnp.stack(y.q)
+        e = jnp.stack(g.e)
+        return Record(t, q, jnp.stack(y.q_dot), jnp.stack(g.alpha), jnp.stack(g.U), e, q[:2] - e)
+
+    compensate = "q" if y0.q[0].dtype == jnp.float32 else None
+    metrics, code, recs = integrate.solve(
+        field, y0, cfg.n_steps, cfg.step, M.table2(p, cfg.step), max_state=cfg.max_state,
+        record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
+        compensate=compensate)
+    metrics["diverged"] = code == integrate.RESULTS.diverged
     return metrics, recs
 
 

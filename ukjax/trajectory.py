@@ -9,13 +9,41 @@ forward-mode autodiff (``second_order``), never by hand, so any user constraint 
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
+from . import ukfe
 
-@dataclasses.dataclass(frozen=True)
+
+class Terms(NamedTuple):
+    """A constraint evaluated at (q, q_dot, t): what the UK law needs (eqs. 12-14).
+
+    b and ups are m-tuples of scalars (structure of arrays); A is the (m, 3) matrix, or None
+    where a closed-form geometry needs none.
+    """
+    A: Any
+    b: tuple      # right side of A q_ddot = b (eq. 14)
+    ups: tuple    # Upsilon = A q_dot - c (eq. 20's argument)
+
+
+class Geometry(NamedTuple):
+    """How the one UK law evaluates a constraint's matrices (pure functions, static).
+
+    terms(con, q, q_dot, t, p) -> Terms
+    tau1(K, mbar, h) -> 3-tuple: A^T (A M^-1 A^T)^-1 [b + A M^-1 h]          (eq. 15)
+    W(K, mbar, Omega, v) -> 3-tuple: M A^T (A A^T)^-1 Omega^-1 v              (eqs. 22, 26)
+    The general geometry works for any full-row-rank A (b by forward-mode autodiff); a
+    constraint may supply closed forms of the same three (``planar`` below): a specialisation of
+    the data, not a second copy of the law.
+    """
+    terms: Callable
+    tau1: Callable
+    W: Callable
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class Constraint:
     """A first-order constraint A(q, t, p) q_dot = c(q, t, p) (eq. 12), hashable and static.
 
@@ -25,14 +53,20 @@ class Constraint:
       c: (q, t, p) -> (m,) array.
       path: optional t -> (2,) desired (X, Y) [m] used for the tracking-error metrics; when None
         the errors are measured against the start point.
-      planar: True when A = [I2 0] and c = xd_dot - lam (x - x_d) (made by ``path_constraint``):
-        the controller then uses closed forms instead of the general small solves.
+      geometry: closed forms of the constraint's matrices (a ``Geometry``), or None for the
+        general forms (``GENERAL``). ``path_constraint`` supplies ``PLANAR``.
+    Equality and hashing are by identity: a Config holding a Constraint is keyed by what runs.
     """
     name: str
     A: Callable
     c: Callable
     path: Optional[Callable] = None
-    planar: bool = False
+    geometry: Optional[Geometry] = None
+
+    @property
+    def planar(self) -> bool:
+        """True when the closed-form planar servo geometry (A = [I2 0]) is used."""
+        return self.geometry is PLANAR
 
 
 def time_derivative(f, t):
@@ -57,7 +91,7 @@ def path_constraint(name: str, path: Callable) -> Constraint:
         x_d, xd_dot = jax.jvp(path, (t,), (jnp.ones_like(t),))
         return xd_dot - p.lam * (q[:2] - x_d)
 
-    return Constraint(name, A, c, path, planar=True)
+    return Constraint(name, A, c, path, geometry=PLANAR)
 
 
 def second_order(con: Constraint, q, q_dot, t, p):
@@ -71,6 +105,53 @@ def second_order(con: Constraint, q, q_dot, t, p):
 
     ups, dres = jax.jvp(residual, (q, t), (q_dot, jnp.ones_like(t)))
     return con.A(q, t, p), -dres, ups
+
+
+def _general_terms(con, q, q_dot, t, p):
+    A, b, ups = second_order(con, jnp.stack(q), jnp.stack(q_dot), t, p)
+    return Terms(A, tuple(b), tuple(ups))
+
+
+def _general_tau1(K, mbar, h):
+    return tuple(ukfe.nominal_constraint_force(K.A, jnp.stack(K.b), jnp.stack(mbar), jnp.stack(h)))
+
+
+def _general_W(K, mbar, Omega, v):
+    return tuple(ukfe.robust_map(K.A, jnp.stack(mbar), Omega, jnp.stack(v)))
+
+
+#: The general forms: b by ``second_order`` (jvp), tau1 and W by m x m solves.
+GENERAL = Geometry(_general_terms, _general_tau1, _general_W)
+
+
+def _planar_terms(con, q, q_dot, t, p):
+    """A = [I2 0], c = xd_dot - lam (x - x_d), b = xd_ddot - lam (x_dot - xd_dot) in closed form
+    (what ``second_order`` derives by autodiff; tested)."""
+    x_d, xd_dot, xd_ddot = path_and_derivatives(con.path, t)  # t is shared by a vmapped batch
+    ups = tuple(q_dot[i] - (xd_dot[i] - p.lam * (q[i] - x_d[i])) for i in range(2))
+    b = tuple(xd_ddot[i] - p.lam * (q_dot[i] - xd_dot[i]) for i in range(2))
+    return Terms(None, b, ups)
+
+
+def _planar_tau1(K, mbar, h):
+    """A M^-1 A^T = I2 / m and A^T picks (X, Y): tau1 = (m b + h_xy, 0)."""
+    tx, ty = mbar[0] * K.b[0] + h[0], mbar[1] * K.b[1] + h[1]
+    return tx, ty, jnp.zeros_like(tx)
+
+
+def _planar_W(K, mbar, Omega, v):
+    """A A^T = I2: W v = (m v / Omega, 0)."""
+    wx, wy = (mbar[0] / Omega) * v[0], (mbar[1] / Omega) * v[1]
+    return wx, wy, jnp.zeros_like(wx)
+
+
+#: Closed forms for the planar servo constraint A = [I2 0] of a path (eqs. 52-53).
+PLANAR = Geometry(_planar_terms, _planar_tau1, _planar_W)
+
+
+def geometry(con: Constraint) -> Geometry:
+    """The constraint's geometry (its closed forms, or the general ones)."""
+    return con.geometry or GENERAL
 
 
 def circle_path(t):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .numerics import mv, solve_small
+
 
 def _sym_sqrt_and_inv_sqrt(M):
     w, V = jnp.linalg.eigh(M)
@@ -44,3 +46,19 @@ def udwadia_kalaba_full_rank(M, Q, A, b):
     a = jnp.linalg.solve(M, Q)
     MiAT = jnp.linalg.solve(M, A.T)
     return a + MiAT @ jnp.linalg.solve(A @ MiAT, b - A @ a)
+
+
+def nominal_constraint_force(A, b, mbar, h):
+    """tau1 of eq. (15) for full-row-rank A and diagonal M_bar: an m x m solve, no pseudo-inverse.
+
+    tau1 = A^T (A M^-1 A^T)^-1 [b + A M^-1 h], h = C_bar q_dot + G_bar: the force that makes the
+    nominal plant M_bar q_ddot + h = tau satisfy A q_ddot = b (the UKFE with Q = -h).
+    Args: A (m, n); b (m,); mbar (n,) diagonal of M_bar; h (n,).
+    """
+    AMi = A / mbar
+    return mv(A.T, solve_small(mv(AMi, A), b + mv(AMi, h)))
+
+
+def robust_map(A, mbar, Omega, v):
+    """W v = M_bar A^T (A A^T)^-1 Omega^-1 v, the common factor of eqs. (22) and (26) (Omega scalar)."""
+    return mbar * mv(A.T, solve_small(mv(A, A), v / Omega))

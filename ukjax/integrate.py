@@ -1,0 +1,134 @@
+"""Fixed-step RK4 over lax.scan, with observers and result codes (diffrax's solver / SaveAt /
+RESULTS split, for one rollout).
+
+The integrator knows nothing of robots or controllers: it calls a vector field
+``field(t, y, with_out) -> (dy, out)`` on a state pytree y, where ``out`` is what observers see
+at grid points (None when with_out is False: RK4 needs it only at t_k). Observers are
+(init, update, finalize) triples fed at every grid point t_0 .. t_N (``Observer``); a record
+function gives decimated snapshots for plots. A rollout whose state leaves |.| <= max_state or
+turns non-finite is frozen from then on, and its result code says so.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+class RESULTS:
+    """How a rollout ended (an int32 code in the results)."""
+    successful = 0
+    diverged = 1   # the state left |.| <= max_state or became non-finite; frozen at its last good value
+
+
+class Observer(NamedTuple):
+    """Statistics of the solution instead of the solution (diffrax SubSaveAt(fn=...) in spirit).
+
+    init() -> acc; update(acc, k, t, y, out, last) -> acc at grid point k (last: k = N);
+    finalize(acc, n, h) -> whatever the caller wants (e.g. the Table-2 metrics).
+    """
+    init: Callable
+    update: Callable
+    finalize: Callable
+
+
+class Carry(NamedTuple):
+    k: jax.Array          # step index (not batched: shared by every rollout of a vmap)
+    y: object             # the state pytree
+    acc: object           # the observer's accumulators
+    bad: jax.Array        # has diverged (frozen)
+    comp: Optional[tuple] = None  # Kahan compensation of the compensated leaves
+
+
+def _axpy(a, x, y):
+    return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
+
+
+def _is_bad(y, max_state):
+    big = functools.reduce(jnp.maximum, [jnp.abs(a) for a in jax.tree.leaves(y)])
+    return ~(big <= max_state)  # also true for NaN
+
+
+def rk4_step(field, t, y, h, compensate: Optional[str] = None, comp=None):
+    """One classical RK4 step. Returns (y_new, out at t, comp).
+
+    compensate: name of a field of y whose update is summed with Kahan compensation (used in
+    float32 for the position: its rounding over 20000 steps moved micrometre errors by ~1.5%).
+    """
+    k1, out = field(t, y, True)
+    k2, _ = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), False)
+    k3, _ = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), False)
+    k4, _ = field(t + h, _axpy(h, k3, y), False)
+    incr = jax.tree.map(lambda a, b, c, d: (a + 2.0 * b + 2.0 * c + d) * (h / 6.0), k1, k2, k3, k4)
+    y_new = jax.tree.map(jnp.add, y, incr)
+    if compensate is not None:
+        old = getattr(y, compensate)
+        inc_c = tuple(a - b for a, b in zip(getattr(incr, compensate), comp))
+        new = tuple(a + b for a, b in zip(old, inc_c))
+        comp = tuple((n - o) - i for n, o, i in zip(new, old, inc_c))
+        y_new = y_new._replace(**{compensate: new})
+    return y_new, out, comp
+
+
+def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
+          record: Optional[Callable] = None, record_every: int = 0, remat_every: int = 0,
+          compensate: Optional[str] = None):
+    """Integrate y' = field(t, y) from t = 0 over n steps of h, feeding ``observer`` at t_0 .. t_n.
+
+    Args:
+      field: (t, y, with_out) -> (dy, out); y0: the initial state pytree (NamedTuple).
+      n, h: number of steps and step [s]. observer: an Observer.
+      max_state: divergence threshold (see RESULTS.diverged).
+      record: (t, y) -> snapshot pytree, taken every ``record_every`` steps and at t_n.
+      remat_every: checkpoint (jax.checkpoint) chunks of this many steps for reverse mode.
+      compensate: see rk4_step.
+    Returns:
+      (observer.finalize(acc, n, h), result code (int32), records or None).
+    """
+    dtype = jax.tree.leaves(y0)[0].dtype
+    comp0 = tuple(jnp.zeros_like(a) for a in getattr(y0, compensate)) if compensate else None
+
+    def step(c: Carry, _):
+        t = c.k.astype(dtype) * h
+        y_new, out, comp = rk4_step(field, t, c.y, h, compensate, c.comp)
+        acc = observer.update(c.acc, c.k, t, c.y, out, False)
+        bad = c.bad | _is_bad(y_new, max_state)
+        y_new = jax.tree.map(lambda a, b: jnp.where(bad, a, b), c.y, y_new)
+        return Carry(c.k + 1, y_new, acc, bad, comp), None
+
+    def snap(c):
+        return record(c.k.astype(dtype) * h, c.y)
+
+    carry = Carry(jnp.zeros((), jnp.int32), y0, observer.init(), jnp.zeros((), bool), comp0)
+    block = record_every or remat_every
+    recs = None
+    if not block or block >= n:
+        body = jax.checkpoint(step) if remat_every else step
+        carry, _ = lax.scan(body, carry, None, length=n)
+    else:
+        nb, rem = divmod(n, block)
+
+        def block_fn(c, _):
+            rec = snap(c) if record_every else None
+            c, _ = lax.scan(step, c, None, length=block)
+            return c, rec
+
+        if remat_every:
+            block_fn = jax.checkpoint(block_fn)
+        carry, recs = lax.scan(block_fn, carry, None, length=nb)
+        if rem:
+            if record_every:
+                recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, snap(carry))
+            carry, _ = lax.scan(step, carry, None, length=rem)
+    # the last grid point t_n closes the observer's sums
+    tN = carry.k.astype(dtype) * h
+    _, outN = field(tN, carry.y, True)
+    acc = observer.update(carry.acc, carry.k, tN, carry.y, outN, True)
+    if record_every:
+        recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, snap(carry))
+    code = jnp.where(carry.bad, RESULTS.diverged, RESULTS.successful).astype(jnp.int32)
+    return observer.finalize(acc, n, h), code, recs
