@@ -1,23 +1,25 @@
-"""The benchmark peers (benchmarks/peers.py) against ukjax, and the bench plumbing.
+"""The benchmark peers (ukjax/bench/peers.py) against ukjax, and the bench plumbing.
 
 The peers re-implement the closed loop without ukjax (NumPy over the batch, numba prange, scipy
-solve_ivp on tests/reference.py), so agreement here checks both sides. Short horizons, tiny
-batches; no timings are asserted (those are benchmarks, not tests).
+solve_ivp on the NumPy peer's right-hand side), so agreement here checks both sides. numba and
+scipy come with the test extra (pip install -e '.[test]'), so these run in CI rather than skip.
+Short horizons, tiny batches; no timings are asserted (those are benchmarks, not tests).
 """
-import os
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ukjax import bench
+from ukjax.bench import peers
+from ukjax.objective import objective
 from ukjax.params import Params, default_params
 from ukjax.sim import Config, rollout
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
-import peers  # noqa: E402
 
 T = 3.0   # past t_s = 2 s, so e_max and e_ss_rms cover a steady-state window
 B = 16    # the 2 x 2 x 2 x 2 corners of the sweep box: the extreme gains of the benchmark
@@ -36,7 +38,9 @@ def _ukjax(params, n, T=T, dt=1e-3):
     axes = Params(*(0 if np.ndim(params[f]) else None for f in Params._fields))
     p = Params(*(jnp.asarray(params[f], jnp.float64) for f in Params._fields))
     out = jax.jit(jax.vmap(lambda q: rollout(cfg, q)[0], in_axes=(axes,)))(p)
-    return {k: np.asarray(v) for k, v in out.items()}
+    out = {k: np.asarray(v) for k, v in out.items()}
+    out["objective"] = np.asarray(objective(out))  # J is computed from the metrics, outside the rollout
+    return out
 
 
 def _assert_agree(got, ref, rtol):
@@ -81,8 +85,15 @@ def test_peers_flag_divergence_like_ukjax():
     np.testing.assert_array_equal(got["diverged"], ref["diverged"])
     _assert_agree({k: np.asarray(v)[:1] for k, v in got.items()}, {k: v[:1] for k, v in ref.items()}, 1e-6)
     assert all(np.isfinite(got[k]).all() for k in FLOAT_METRICS)
-    if pytest.importorskip("numba"):
-        np.testing.assert_array_equal(peers.numba_rollouts(params, 2, 0.5)["diverged"], ref["diverged"])
+
+
+def test_numba_peer_flags_divergence_like_ukjax():
+    pytest.importorskip("numba")
+    params = _params({"k_c": np.array([8.0, 1e5]), "eps": np.array([1e-3, 1e-3])})
+    ref = _ukjax(params, 2, T=0.5)
+    got = peers.numba_rollouts(params, 2, 0.5)
+    np.testing.assert_array_equal(got["diverged"], ref["diverged"])
+    _assert_agree({k: np.asarray(v)[:1] for k, v in got.items()}, {k: v[:1] for k, v in ref.items()}, 1e-6)
 
 
 def test_scipy_peer_matches_ukjax():
@@ -96,8 +107,7 @@ def test_scipy_peer_matches_ukjax():
 
 
 def test_runner_worker_answers_like_the_library():
-    """The bench's worker process (benchmarks/runner.py serve) returns the peer's metrics."""
-    from ukjax import bench
+    """The bench's worker process (python -m ukjax.bench.runner serve) returns the peer's metrics."""
     base = dict(default_params("circle")._asdict())
     w = bench.Worker("numpy-vec", {"impl": "numpy"})
     try:
@@ -121,3 +131,47 @@ def test_bench_bad_out_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "not a folder" in r.stderr
     assert f.read_text() == "x"
+
+
+def test_ukjax_worker_gets_its_device_count_and_precision():
+    """A ukjax worker runs with the host-device count and float type of its spec (set in its
+    environment before JAX starts), and its metrics match this process's float64 rollouts."""
+    base = dict(default_params("circle")._asdict())
+    w = bench.Worker("ukjax-f64-2dev", {"impl": "ukjax", "x64": True, "devices": 2})
+    try:
+        a = w.ask({"op": "metrics", "B": 16, "T": 0.05, "base": base})
+        t = w.ask({"op": "throughput", "B": 4, "T": 0.01, "base": base, "repeats": 1, "min_time": 0})
+    finally:
+        w.close()
+    assert a["ok"] and t["ok"], (a, t)
+    assert t["rows"] == 4 and t["steps"] == 10  # 2 rollouts on each of 2 devices (batch.device_mesh(2) fails on 1)
+    ref = _ukjax(_params(peers.sweep_values(16)), 16, T=0.05)
+    for k in FLOAT_METRICS:
+        np.testing.assert_allclose(a["metrics"][k], ref[k], rtol=1e-12, err_msg=k)
+
+
+def test_peers_import_no_ukjax():
+    """The peers are an independent implementation: peers.py imports nothing from ukjax."""
+    tree = ast.parse(Path(peers.__file__).read_text(encoding="utf-8"))
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert names and not [m for m in names if m.split(".")[0] == "ukjax" or m == ""], names
+
+
+def test_bench_without_the_extra_names_it(tmp_path, monkeypatch):
+    """No numba: bench.run raises one ValueError naming the extra, and writes nothing."""
+    monkeypatch.setitem(sys.modules, "numba", None)  # find_spec("numba") is None, as when not installed
+    out = tmp_path / "b"
+    with pytest.raises(ValueError, match=r"numba .*pip install 'ukjax\[bench\]'") as err:
+        bench.run(out=str(out), quick=True)
+    assert "\n" not in str(err.value)
+    assert not out.exists()
+
+
+def test_bench_without_the_extra_is_one_line_exit_2(tmp_path):
+    code = ("import sys; sys.modules['numba'] = None; from ukjax.cli import main; "
+            f"sys.exit(main(['bench', '--quick', '--out', {str(tmp_path / 'b')!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and "pip install 'ukjax[bench]'" in r.stderr, r.stderr
+    assert not (tmp_path / "b").exists()

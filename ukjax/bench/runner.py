@@ -1,12 +1,16 @@
 """Benchmark worker: one implementation per process, so each gets its own XLA flags and memory.
 
-    python benchmarks/runner.py serve IMPL_JSON      # read job lines on stdin, answer on stdout
-    python benchmarks/runner.py once IMPL_JSON JOB_JSON
+    python -m ukjax.bench.runner serve IMPL_JSON      # read job lines on stdin, answer on stdout
+    python -m ukjax.bench.runner once IMPL_JSON JOB_JSON
 
 IMPL_JSON: {"impl": "ukjax" | "numpy" | "numba" | "scipy", "x64": bool, "devices": int}.
-XLA_FLAGS (host device count) is set here before jax is imported, which is why every ukjax
-configuration runs in its own process. Answers are single lines starting with ``@@BENCH ``
-(JSON), so library chatter on stdout cannot be mistaken for a result. ukjax/bench.py drives it.
+The host device count (XLA_FLAGS) and float64 (JAX_ENABLE_X64) are process-wide and fixed when
+JAX starts, which is why every ukjax configuration runs in its own process; the driver
+(harness.py) puts both in the worker's environment. Answers are single lines starting with
+``@@BENCH `` (JSON), so library chatter on stdout cannot be mistaken for a result.
+
+The ukjax side uses the public API only: Config, Params, rollout, objective, batch.make_runner /
+run_chunk, tune.objective_fn / sample_plants / plant_axes.
 
 Jobs ({"op": ...}):
   throughput  {B, T, dt, repeats, min_time, base, chunk?}: seconds of each full pass over B rollouts
@@ -28,9 +32,6 @@ import os
 import resource
 import sys
 import time
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
 
 #: the gains that `ukjax tune` tunes by default (all ARC gains but alpha0)
 GRAD_PARAMS = ("Omega", "k_c", "eps", "k_a", "k_b", "lam")
@@ -55,7 +56,7 @@ def passes(fn, job) -> list:
 
 
 def _params(job, B):
-    import peers
+    from ukjax.bench import peers
     params = dict(job["base"])
     params.update(peers.sweep_values(B))
     return params
@@ -68,77 +69,42 @@ class UkjaxImpl:
         os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={devices}").strip()
         import jax
         jax.config.update("jax_enable_x64", bool(x64))
+        from ukjax import batch
         self.jax = jax
+        self.batch = batch
         self.devices = devices
         self.runners = {}
-        try:
-            from ukjax import batch
-            self.batch = batch
-        except ImportError:  # before batch.py existed: plain jit(vmap(rollout)) on one device
-            self.batch = None
 
     def _runner(self, cfg, B, chunk):
         """A compiled chunk function for B rollouts (cached per shape). Returns (runner, compile_s)."""
         import numpy as np
-        from ukjax.params import Params
+        from jax.sharding import NamedSharding, PartitionSpec
+        from ukjax import Params
         ndev = self.devices
-        default = self.batch.DEFAULT_CHUNK if self.batch else 1 << 30
-        chunk = int(chunk or min(default, math.ceil(B / ndev)))
+        chunk = int(chunk or min(self.batch.DEFAULT_CHUNK, math.ceil(B / ndev)))
         key = (cfg, chunk)
         if key in self.runners:
             return self.runners[key], 0.0
         swept = ("k_a", "k_b", "k_c", "eps")
         t0 = time.perf_counter()
-        if self.batch:
-            r = self.batch.make_runner(cfg, swept, chunk=chunk, devices=ndev)
-            vals = np.ones((r.rows, len(swept)), r.dtype)
-            base = Params(*(np.asarray(1.0, r.dtype) for _ in Params._fields))
-            r.fn.lower(self.batch._to_device(r, vals), base).compile()
-        else:
-            r = self._plain_runner(cfg, swept, chunk)
+        r = self.batch.make_runner(cfg, swept, chunk=chunk, devices=ndev)
+        vals = self.jax.ShapeDtypeStruct((r.rows, len(swept)), r.dtype,
+                                         sharding=NamedSharding(r.mesh, PartitionSpec("batch", None)))
+        base = Params(*(np.asarray(1.0, r.dtype) for _ in Params._fields))
+        r.fn.lower(vals, base).compile()
         return self.runners.setdefault(key, r), time.perf_counter() - t0
-
-    def _plain_runner(self, cfg, swept, rows):
-        import numpy as np
-        from ukjax.params import Params
-        from ukjax.sim import rollout
-        jax = self.jax
-        idx = {k: i for i, k in enumerate(swept)}
-
-        def one(x, base):
-            return rollout(cfg, Params(*(x[idx[f]] if f in idx else getattr(base, f) for f in Params._fields)))[0]
-        fn = jax.jit(jax.vmap(one, in_axes=(0, None)))
-        dtype = np.dtype(jax.numpy.result_type(float))
-        fn.lower(np.ones((rows, len(swept)), dtype), Params(*(np.asarray(1.0, dtype) for _ in Params._fields))).compile()
-
-        class R:  # the shape of batch.Runner that run() needs
-            pass
-        r = R()
-        r.fn, r.rows, r.dtype, r.swept = fn, rows, dtype, swept
-        return r
 
     def _run(self, r, values, base):
         """All B rollouts, chunk by chunk, results back on the host (what a sweep does)."""
         import numpy as np
         B = values.shape[0]
-        outs = []
-        for a in range(0, B, r.rows):
-            v = values[a:a + r.rows]
-            if self.batch:
-                outs.append(self.batch.run_chunk(r, v, base))
-            else:
-                n = v.shape[0]
-                if n < r.rows:
-                    v = np.concatenate([v, np.repeat(v[-1:], r.rows - n, axis=0)])
-                bp = type(base)(*(np.asarray(x, r.dtype) for x in base))
-                outs.append({k: np.asarray(x)[:n] for k, x in r.fn(v.astype(r.dtype), bp).items()})
+        outs = [self.batch.run_chunk(r, values[a:a + r.rows], base) for a in range(0, B, r.rows)]
         return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
     def _setup(self, job):
         import numpy as np
-        import peers
-        from ukjax.params import Params
-        from ukjax.sim import Config
+        from ukjax import Config, Params
+        from ukjax.bench import peers
         B = int(job["B"])
         cfg = Config(trajectory="circle", controller="arc", T=float(job["T"]), dt=float(job.get("dt", 1e-3)))
         vals = peers.sweep_values(B)
@@ -171,9 +137,7 @@ class UkjaxImpl:
         nominal plant for B = 1): forward, or value_and_grad w.r.t. GRAD_PARAMS (remat chunks)."""
         import numpy as np
         jax, jnp = self.jax, self.jax.numpy
-        from ukjax import tune
-        from ukjax.params import Params
-        from ukjax.sim import Config
+        from ukjax import Config, Params, tune
         B, what = int(job["B"]), job["what"]
         remat = int(job.get("remat", 0)) if what in ("grad", "grad_pp") else 0
         cfg = Config(T=float(job["T"]), dt=float(job.get("dt", 1e-3)), remat_every=remat)
@@ -183,9 +147,9 @@ class UkjaxImpl:
             loss = per_plant_gains(tune, cfg, loss, B)
         dtype = jnp.result_type(float)
         if B > 1:  # a robust batch, spread over the devices as `ukjax tune --robust B` does
-            data = tune._shard_batch(tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(0), base, B)))
+            data = shard_plants(tune, as_arrays(tune.sample_plants(jax.random.PRNGKey(0), base, B), dtype))
         else:
-            data = tune._as_arrays(base)
+            data = as_arrays(base, dtype)
         theta = jnp.asarray([getattr(base, k) for k in GRAD_PARAMS], dtype)
         if what == "grad":
             fn = jax.jit(jax.value_and_grad(loss, has_aux=True))
@@ -210,6 +174,28 @@ class UkjaxImpl:
         return res
 
 
+def as_arrays(p, dtype):
+    """Params of jnp arrays in the working float type (what the tuning loss takes)."""
+    import jax.numpy as jnp
+    return type(p)(*(jnp.asarray(v, dtype) for v in p))
+
+
+def shard_plants(tune, plants):
+    """Spread a plant batch over all devices when it divides evenly, as `ukjax tune --robust B`:
+    the sampled fields (tune.plant_axes() == 0) split along the batch, the rest replicated."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    devs = jax.devices()
+    axes = tune.plant_axes()
+    n = next(v.shape[0] for v, a in zip(plants, axes) if a == 0)
+    if len(devs) < 2 or n % len(devs):
+        return plants
+    mesh = Mesh(np.array(devs), ("batch",))
+    row, rep = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
+    return type(plants)(*(jax.device_put(v, row if a == 0 else rep) for v, a in zip(plants, axes)))
+
+
 def per_plant_gains(tune, cfg, loss, B):
     """The proposed fix for reverse mode over a sharded plant batch: give every plant its own
     copy of the gains (a (B, P) array sharded like the plants) and sum the per-plant cotangents
@@ -221,7 +207,8 @@ def per_plant_gains(tune, cfg, loss, B):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from ukjax.sim import rollout
+    from ukjax import rollout
+    from ukjax.objective import objective
     names = GRAD_PARAMS
 
     def value_and_grad(theta, plants):
@@ -234,7 +221,7 @@ def per_plant_gains(tune, cfg, loss, B):
 
         def one(th, p):
             m, _ = rollout(cfg, p._replace(**{n: th[i] for i, n in enumerate(names)}))
-            return m["objective"], m["diverged"]
+            return objective(m), m["diverged"]
 
         def lb(tb):
             J, div = jax.vmap(one, in_axes=(0, tune.plant_axes()))(tb, plants)
@@ -248,7 +235,7 @@ def per_plant_gains(tune, cfg, loss, B):
 
 class PeerImpl:
     def __init__(self, impl: str):
-        import peers
+        from ukjax.bench import peers
         self.peers = peers
         self.impl = impl
         self.compiled = False

@@ -1,6 +1,6 @@
 """`ukjax bench`: ukjax against its peers (NumPy, numba prange, scipy solve_ivp) on this machine.
 
-Every implementation runs in its own process (benchmarks/runner.py), so each ukjax
+Every implementation runs in its own process (`python -m ukjax.bench.runner`), so each ukjax
 configuration gets its own XLA host-device count (it must be set before JAX starts) and every
 peak-memory figure is one process's ru_maxrss. The steps:
 
@@ -12,8 +12,10 @@ peak-memory figure is one process's ru_maxrss. The steps:
 4. whole-process sweep: `ukjax sweep` on a 4-D grid against a numba prange process running the
    same grid, each timed from spawn to exit (imports and JIT compilation included).
 
-Outputs in DIR: results.json, RESULTS.md, scaling.png. benchmarks/ must sit beside the ukjax
-package (a source checkout): it holds the peers.
+Outputs in DIR: results.json, RESULTS.md, scaling.png. The peers and the worker ship inside this
+package (ukjax/bench/peers.py, runner.py); numba and scipy come with the extra: pip install
+'ukjax[bench]'. Where it touches the simulator the harness (here and in runner.py) uses ukjax's
+public names only.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ import sys
 import tempfile
 import time
 
-from .app import files
+from ..app import files
 
 CHECK_TOL = 1e-6     # fixed-step peers against ukjax float64, relative
 SCIPY_TOL = 1e-5     # solve_ivp (LSODA, rtol 1e-10) against fixed-step RK4 at dt 1 ms, relative
@@ -57,18 +59,35 @@ PLANS = {
 
 # ----------------------------------------------------------------------------- processes
 
-def benchmarks_dir() -> str:
-    """benchmarks/ of the source checkout this ukjax was imported from."""
-    d = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
-    if not os.path.isfile(os.path.join(d, "runner.py")):
-        raise OSError(f"ukjax bench needs the benchmarks/ folder of a source checkout (looked in {d})")
-    return d
+#: the one line a user without the extra sees (the CLI prints a ValueError as one line)
+EXTRA_HINT = "pip install 'ukjax[bench]'"
 
 
-def _env() -> dict:
+def require_extra() -> None:
+    """Raise ValueError naming the extra when a peer's package (numba, scipy) is missing."""
+    missing = [m for m in ("numba", "scipy") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ValueError(f"ukjax bench needs {' and '.join(missing)} (the bench extra): {EXTRA_HINT}")
+
+
+def _package_root() -> str:
+    """The folder that holds the ukjax package this process imported (site-packages or a
+    checkout): workers start there, so `python -m` finds the same ukjax as this process."""
+    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _runner_cmd(*args: str) -> list:
+    return [sys.executable, "-m", "ukjax.bench.runner", *args]
+
+
+def _env(spec: dict | None = None) -> dict:
     env = dict(os.environ)
     # each worker sets its own host-device count; drop the one the CLI set for this process
     flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f]
+    if spec and spec.get("impl") == "ukjax":
+        # in the environment, so it holds before anything in the worker starts JAX
+        flags.append(f"--xla_force_host_platform_device_count={int(spec.get('devices', 1))}")
+        env["JAX_ENABLE_X64"] = "1" if spec.get("x64", True) else "0"
     env["XLA_FLAGS"] = " ".join(flags)
     env.setdefault("MPLBACKEND", "Agg")
     env["PYTHONUNBUFFERED"] = "1"
@@ -81,9 +100,9 @@ class Worker:
     def __init__(self, name: str, spec: dict):
         self.name, self.spec = name, spec
         self.err = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen([sys.executable, os.path.join(benchmarks_dir(), "runner.py"), "serve", json.dumps(spec)],
+        self.proc = subprocess.Popen(_runner_cmd("serve", json.dumps(spec)),
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.err,
-                                     text=True, env=_env(), cwd=benchmarks_dir())
+                                     text=True, env=_env(spec), cwd=_package_root())
         self.ready = None
 
     def wait_ready(self):
@@ -127,11 +146,11 @@ class Worker:
         self.err.close()
 
 
-def spawn(cmd: list, cwd: str | None = None) -> dict:
+def spawn(cmd: list, spec: dict | None = None) -> dict:
     """Run a whole process; its wall time [s], peak RSS (os.wait4 rusage) [MiB], status, output."""
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=_env(), cwd=cwd)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=_env(spec), cwd=_package_root())
         _, status, ru = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
@@ -148,8 +167,7 @@ def spawn(cmd: list, cwd: str | None = None) -> dict:
 
 
 def run_once(spec: dict, job: dict) -> dict:
-    return spawn([sys.executable, os.path.join(benchmarks_dir(), "runner.py"), "once", json.dumps(spec), json.dumps(job)],
-                 cwd=benchmarks_dir())
+    return spawn(_runner_cmd("once", json.dumps(spec), json.dumps(job)), spec)
 
 
 # ----------------------------------------------------------------------------- machine
@@ -381,10 +399,8 @@ def gradient_cost(plan: dict, base: dict, ndev: int) -> dict:
 
 
 def _peers():
-    """benchmarks/peers.py as a module (it is not part of the ukjax package)."""
-    if benchmarks_dir() not in sys.path:
-        sys.path.insert(0, benchmarks_dir())
-    import peers
+    """ukjax/bench/peers.py (no ukjax code in it)."""
+    from . import peers
     return peers
 
 
@@ -416,7 +432,7 @@ def sweep_process(plan: dict, base: dict, ndev: int, have_numba: bool) -> dict:
             out = os.path.join(tmp, f"ukjax{i}")
             if have_sweep:
                 cmd = [sys.executable, "-m", "ukjax.cli", "sweep", spec_path, "--out", out, "--no-progress"]
-                r = spawn(cmd, cwd=tmp)
+                r = spawn(cmd)
             else:
                 os.makedirs(out)
                 r = run_once({"impl": "ukjax", "x64": True, "devices": ndev},
@@ -434,7 +450,7 @@ def sweep_process(plan: dict, base: dict, ndev: int, have_numba: bool) -> dict:
     steps = int(round(T / 1e-3))
     out = {"B": B, "T": T, "grid": dict(zip(SWEEP_AXES, _peers().sweep_shape(B) or ())),
            "ukjax_command": "ukjax sweep SPEC.toml --out DIR --no-progress (float64, all host devices)" if have_sweep
-           else "benchmarks/runner.py once ukjax sweep (ukjax sweep was not available)", "impls": {}}
+           else "ukjax.bench.runner once ukjax sweep (ukjax sweep was not available)", "impls": {}}
     for k, rs in runs.items():
         ok = [r for r in rs if r["rc"] == 0]
         if not rs:
@@ -594,11 +610,11 @@ def analysis(res: dict, ndev: int) -> list:
                 "reduces the gains' cotangent over the batch at every step, and with the batch sharded that is "
                 "an all-reduce inside the loop (look for all-reduce in the while body of the compiled HLO). "
                 "Per-plant copies of the gains, sharded like the plants, with the per-plant gradients summed "
-                "once after the scan (benchmarks/runner.py per_plant_gains), avoid it.")
+                "once after the scan (ukjax/bench/runner.py per_plant_gains), avoid it.")
         else:
             out.append(
                 f"tune.py's reverse gradient over {B} sharded plants takes {a['time_s']:.2f} s against "
-                f"{p['time_s']:.2f} s for the independent per-plant cross-check (benchmarks/runner.py "
+                f"{p['time_s']:.2f} s for the independent per-plant cross-check (ukjax/bench/runner.py "
                 "per_plant_gains): no collective per backward step. (An earlier tune.py shared one gain vector "
                 "across the batch, which made the backward scan all-reduce the gains' cotangent at every step: "
                 "0.55 s against 0.03 s for B = 8, T = 0.5 s on 2 devices, measured by this benchmark; tune.py "
@@ -687,7 +703,7 @@ def report_markdown(res: dict, ndev: int) -> str:
     L.append("Closed loop everywhere: circle (eq. 52), adaptive robust control with eq. (51), RK4 at dt = 1 ms, "
              "float64 unless said, all Table-2 metrics accumulated in the loop (trapezoidal rule, t = 0 and T "
              "included, e_max and e_ss_rms over t >= t_s), divergence flagged. Rollouts: a 4-D gain grid "
-             f"k_a x k_b x k_c x eps (benchmarks/peers.py SWEEP_BOX). Rates are rollout-steps/s "
+             f"k_a x k_b x k_c x eps (ukjax/bench/peers.py SWEEP_BOX). Rates are rollout-steps/s "
              "(rollouts x steps / wall time), medians over alternating runs (A, B, A, B).")
     L.append("")
     L.append("## Headline")
@@ -744,7 +760,7 @@ def report_markdown(res: dict, ndev: int) -> str:
     L.append("grad: value_and_grad, reverse mode through checkpointed chunks (`ukjax tune --grad reverse`, "
              "the default for --robust); jacfwd: forward mode, one tangent per gain (`--grad forward`, the "
              "default for the nominal plant); grad_pp: an independent per-plant reverse-mode cross-check "
-             "(benchmarks/runner.py). B = 1 is the nominal plant; B > 1 plants from tune.sample_plants, "
+             "(ukjax/bench/runner.py). B = 1 is the nominal plant; B > 1 plants from tune.sample_plants, "
              "spread over the devices as `ukjax tune --robust B` does. Each row is its own process.")
     L.append("")
     rows = [[str(x["B"]), str(x["devices"]), x["what"], str(x["remat_every"] or "-"), _fmt(x["time_s"], ".3f"),
@@ -781,19 +797,17 @@ def report_markdown(res: dict, ndev: int) -> str:
 
 def run_bench(out: str, quick: bool = False, command: str = "ukjax bench --out DIR") -> dict:
     """Run every measurement and write DIR/results.json, DIR/RESULTS.md and DIR/scaling.png."""
-    from .params import default_params
+    from .. import default_params
     plan = PLANS["quick" if quick else "full"]
+    require_extra()
     files.check_writable(out)
-    benchmarks_dir()
     t_start = time.perf_counter()
     ndev = host_devices()
-    have_numba = importlib.util.find_spec("numba") is not None
+    have_numba = True  # require_extra
     base = {k: float(v) for k, v in default_params("circle")._asdict().items()}
     res = {"quick": quick, "command": command, "plan": plan,
            "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
            "machine": machine_info(), "notes": []}
-    if not have_numba:
-        res["notes"].append("numba is not installed (pip install 'ukjax[bench]'): the numba peer was skipped.")
     workers = {name: Worker(name, spec) for name, spec in implementations(ndev, have_numba, quick).items()}
     try:
         for w in workers.values():
@@ -822,7 +836,7 @@ def run_bench(out: str, quick: bool = False, command: str = "ukjax bench --out D
     res["machine"]["loadavg_end"] = list(os.getloadavg())
     res["wall_s"] = time.perf_counter() - t_start
     res["targets"] = evaluate_targets(res, ndev)
-    from .app import plots
+    from ..app import plots
     fig = plots.bench_scaling_figure(res["batch_scaling"], res["horizon_scaling"],
                                      title=f"{res['machine']['cpu']}, {ndev} cores")
     files.ensure_dir(out)
@@ -832,15 +846,24 @@ def run_bench(out: str, quick: bool = False, command: str = "ukjax bench --out D
     return res
 
 
-def run_bench_cli(args) -> dict:
-    """`ukjax bench [--quick] --out DIR`: run, write the files, print the ratio table."""
-    cmd = f"ukjax bench {'--quick ' if args.quick else ''}--out {args.out}"
-    res = run_bench(args.out, quick=args.quick, command=cmd)
+def run(out: str, quick: bool = False, **ignored) -> int:
+    """`ukjax bench [--quick] --out DIR`: run, write the files, print the ratio table.
+
+    Called by the CLI with the parsed flags (the ones bench does not use are ignored). Without
+    the bench extra it raises ValueError naming it, before anything is written.
+    """
+    cmd = f"ukjax bench {'--quick ' if quick else ''}--out {out}"
+    res = run_bench(out, quick=quick, command=cmd)
     h, rows = ratio_rows(res, host_devices())
     print(f"rollout-steps/s of ukjax and its ratio to each peer (T = {res['batch_scaling']['T']:g} s, "
           f"{res['machine']['cores']} cores):")
     print(format_text_table(h, rows))
     for t in res["targets"]:
         print(f"{'met   ' if t['met'] else 'MISSED'} {t['target']}: {t['value']}")
-    print(f"wrote {os.path.join(args.out, 'RESULTS.md')} ({res['wall_s']:.0f} s)")
-    return res
+    print(f"wrote {os.path.join(out, 'RESULTS.md')} ({res['wall_s']:.0f} s)")
+    return 0
+
+
+def run_bench_cli(args) -> int:
+    """The argparse-namespace entry that cli.py calls today; run() is the one to keep."""
+    return run(out=args.out, quick=args.quick)

@@ -17,16 +17,14 @@ None of this imports ukjax: the equations are written out again from the model d
 Both fixed-step peers take sin/cos of theta once per evaluation and get J's other entries by the
 angle-sum identities, as ukjax's robot.py does (about 1.4x faster than six trig calls, measured
 on numba), so the comparison is not won by counting transcendental calls.
-  scipy_rollout    scipy solve_ivp, one rollout at a time, on the right-hand side of the
-                   independent reference model tests/reference.py.
+  scipy_rollout    scipy solve_ivp, one rollout at a time, on the NumPy peer's right-hand side
+                   (an adaptive integrator on the same equations: the MATLAB ode45 user's way).
 
 Parameters come as a dict {name: value or (B,) array} with the ukjax Params names.
 """
 from __future__ import annotations
 
-import importlib.util
 import math
-import os
 
 import numpy as np
 
@@ -299,20 +297,9 @@ def numba_rollouts(params: dict, B: int, T: float = 20.0, dt: float = 1e-3) -> d
 # scipy solve_ivp, one rollout at a time
 # --------------------------------------------------------------------------------------------
 
-def _reference_module():
-    """tests/reference.py: the independent NumPy/SciPy model (rhs, control, desired, J_matrix)."""
-    if "ref" not in _NUMBA:
-        path = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "tests", "reference.py")
-        spec = importlib.util.spec_from_file_location("ukjax_bench_reference", os.path.abspath(path))
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        _NUMBA["ref"] = mod
-    return _NUMBA["ref"]
-
-
 def scipy_rollout(params: dict, T: float = 20.0, dt: float = 1e-3, method: str = "LSODA",
                   rtol: float = 1e-10, atol: float = 1e-12) -> dict:
-    """One rollout by solve_ivp on reference.rhs, sampled on t_k = k dt; the same metrics.
+    """One rollout by solve_ivp on _np_rhs (B = 1), sampled on t_k = k dt; the same metrics.
 
     Args:
       params: {name: float} (scalars only: one rollout).
@@ -320,25 +307,27 @@ def scipy_rollout(params: dict, T: float = 20.0, dt: float = 1e-3, method: str =
         ode15s/ode45 user would reach for to get 1e-6 agreement).
     """
     from scipy.integrate import solve_ivp
-    ref = _reference_module()
-    p = {k: float(params[k]) for k in COLUMNS}
-    p["_nominal"] = ref.nominal(p)
+    P = {k: np.full(1, float(params[k])) for k in COLUMNS}
     N = n_steps(T, dt)
     h = T / N
     t = np.arange(N + 1) * h
-    y0 = np.array([p["x0"], p["y0"], p["theta0"], p["vx0"], p["vy0"], p["omega0"], p["alpha0"], 0.0, 0.0, 0.0])
-    sol = solve_ivp(ref.rhs, (0.0, t[-1]), y0, method=method, rtol=rtol, atol=atol, t_eval=t,
-                    args=("circle", "arc", p, "eq51", None))
+
+    def f(tk, y):
+        d, _, _ = _np_rhs(P, tk, *(y[i:i + 1] for i in range(7)))
+        return np.concatenate(d)
+
+    y0 = np.array([P[k][0] for k in ("x0", "y0", "theta0", "vx0", "vy0", "omega0", "alpha0")])
+    sol = solve_ivp(f, (0.0, t[-1]), y0, method=method, rtol=rtol, atol=atol, t_eval=t)
     Y = sol.y.T
     if not sol.success or Y.shape[0] != N + 1:
         nan = np.full(1, np.nan)
-        return _finish(nan, nan, np.full((1, 3), np.nan), nan, nan, nan, np.ones(1, bool), N * h, N * h)
-    U = np.array([ref.control(tk, Y[k, :3], Y[k, 3:6], Y[k, 6:7], Y[k, 7:], "circle", "arc", p)[0]
-                  for k, tk in enumerate(t)])
-    e = Y[:, :2] - np.array([ref.desired("circle", tk)[0] for tk in t])
+        return {k: v[0] for k, v in _finish(nan, nan, np.full((1, 3), np.nan), nan, nan, nan, np.ones(1, bool),
+                                             N * h, N * h).items()}
+    _, U, e = _np_rhs({k: np.broadcast_to(v, (N + 1,)) for k, v in P.items()}, t, *Y.T)
+    U, e = np.stack(U, axis=1), np.stack(e, axis=1)
     wts = np.full(N + 1, h)
     wts[[0, -1]] = 0.5 * h
-    ks = math.ceil(p["t_s"] / h - 1e-6)
+    ks = math.ceil(P["t_s"][0] / h - 1e-6)
     e2 = np.sum(e ** 2, axis=1)
     wss = np.where(np.arange(N + 1) >= ks, wts, 0.0)
     if ks <= N:
