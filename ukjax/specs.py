@@ -1,0 +1,32 @@
+"""The sweep specs that ship with ukjax (the repository's sweeps/*.toml, installed as the
+package data ukjax.sweeps): spec_file(name) gives a filesystem path to one of them."""
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+
+def _folder() -> Path:
+    try:  # installed (wheel or editable): the package ukjax.sweeps is the sweeps/ folder
+        folder = importlib.resources.files("ukjax.sweeps")
+    except ModuleNotFoundError:  # a checkout on sys.path without an install: sweeps/ beside ukjax/
+        folder = Path(__file__).resolve().parent.parent / "sweeps"
+    return Path(str(folder))
+
+
+def known_specs() -> tuple:
+    """Names of the shipped specs, e.g. ('fig8_9.toml', ...)."""
+    folder = _folder()
+    return tuple(sorted(p.name for p in folder.glob("*.toml"))) if folder.is_dir() else ()
+
+
+def spec_file(name: str) -> str:
+    """Filesystem path of the shipped spec ``name`` ('fig8_9.toml'; the '.toml' may be left out).
+
+    Raises ValueError naming the known specs when there is no such spec.
+    """
+    known = known_specs()
+    fname = name if name.endswith(".toml") else name + ".toml"
+    if "/" in fname or "\\" in fname or fname not in known:
+        raise ValueError(f"unknown spec {name!r}; the shipped specs are: {', '.join(known) or 'none'}")
+    return str(_folder() / fname)
