@@ -1,13 +1,14 @@
 """Atomic output files: write to a temporary name in the same folder, then rename.
 
-A crash or Ctrl-C never leaves a half-written file under its final name.
+A crash or Ctrl-C never leaves a half-written file under its final name. Files are created
+with mode 0666 less the user's umask (0644 under umask 022), like any ``open(path, "w")``.
 """
 from __future__ import annotations
 
 import contextlib
 import json
 import os
-import tempfile
+import secrets
 
 import numpy as np
 
@@ -39,12 +40,32 @@ def check_writable(path: str) -> None:
         raise OSError(f"cannot create output folder {path!r}: {parent!r} is not a writable folder")
 
 
+def _create_temp(path: str, suffix: str) -> str:
+    """Create an empty, new file beside ``path`` and return its name.
+
+    os.open with mode 0o666 lets the kernel apply the umask (tempfile.mkstemp would force 0600,
+    so a colleague could not read the results); O_EXCL makes the name ours alone.
+    """
+    d = os.path.dirname(os.path.abspath(path))
+    base = os.path.basename(path)
+    for _ in range(100):
+        tmp = os.path.join(d, f".{base}.{secrets.token_hex(4)}.tmp{suffix}")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return tmp
+    raise OSError(f"cannot create a temporary file beside {path!r}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str, suffix: str = ""):
-    """Yield a temporary file name beside ``path``; rename it to ``path`` on success."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp" + suffix, dir=d)
-    os.close(fd)
+    """Yield a temporary file name beside ``path``; rename it to ``path`` on success.
+
+    The temporary file exists (empty) and has the umask's mode; write to it by name.
+    """
+    tmp = _create_temp(path, suffix)
     try:
         yield tmp
         os.replace(tmp, path)
