@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ukjax import bounds, cli, control, default_params, robot
+from ukjax import bounds, default_params
 from ukjax import trajectory as traj
 from ukjax.params import Params
 
@@ -69,33 +69,110 @@ def test_sym_lambda_min_matches_eigvalsh():
 
 # --- eq. (34): the decomposition behind (23), against the simulator's plant ---
 
+PHI = np.pi / 3
+
+
+def _np_wheel_jacobian(theta, L):
+    """J(theta) of eq. (3), written out (rows: wheels A, B, C)."""
+    return np.array([[-np.sin(theta), np.cos(theta), L],
+                     [np.sin(theta - PHI), -np.cos(theta - PHI), L],
+                     [np.sin(theta + PHI), -np.cos(theta + PHI), L]])
+
+
+def _np_arc_terms(p, con, t, q, v, alpha):
+    """tau1 (15), tau2 (22), tau3 (26-28) and the pieces of eq. (34), each from its own formula in
+    NumPy: W = M_bar A^T (A A^T)^-1 Omega^-1, sigma = Upsilon Gamma, mu sigma = sigma / max(||sigma||,
+    eps), tau3 = -W mu(sigma) Gamma, Gamma = alpha (||q_dot|| + 1)^2 (eq. 51)."""
+    P_ = {k: float(x) for k, x in p._asdict().items()}
+    A = np.asarray(con.A(jnp.asarray(q), jnp.asarray(t), p))
+    c = np.asarray(con.c(jnp.asarray(q), jnp.asarray(t), p))
+    _, b, _ = traj.second_order(con, jnp.asarray(q), jnp.asarray(v), jnp.asarray(t), p)
+    b = np.asarray(b)
+    ups = A @ v - c
+    mbar = np.array([P_["m"], P_["m"], P_["I"]])
+    Mbar, P = np.diag(mbar), np.diag(1.0 / mbar)
+    J = _np_wheel_jacobian(q[2], P_["L"])
+    C = P_["T2"] * J.T @ J
+    h_bar = C @ v
+    tau1 = A.T @ np.linalg.solve(A @ P @ A.T, b + A @ P @ h_bar)
+    W = Mbar @ A.T @ np.linalg.inv(A @ A.T) / P_["Omega"]
+    tau2 = -P_["k_c"] * W @ ups
+    Gamma = alpha * (np.linalg.norm(v) + 1.0) ** 2
+    sigma = ups * Gamma
+    mu = sigma / max(np.linalg.norm(sigma), P_["eps"])
+    tau3 = -W @ mu * Gamma
+    # the true plant: M(t) q_dd = (1 + dT1) tau - (1 + dT2) C q_dot + f (eqs. 5-7)
+    mt = P_["m"] + P_["dm"] * np.sin(t)
+    Mt = np.diag([mt, mt, P_["I"]])
+    f = np.array([P_["fx"], P_["fy"], P_["ftheta"]])
+    g = 1.0 + P_["dT1"]
+    M_eff = Mt / g                                   # eq. (8), dT1 folded into M
+    h = ((1.0 + P_["dT2"]) * C @ v - f) / g          # C_tilde q_dot + G_tilde of (8)
+    Pt = np.linalg.inv(M_eff) - P
+    X = P_["Omega"] * A @ (Pt @ (-h + tau1 + tau2) - P @ (h - h_bar))  # eq. (23)'s vector
+    q_dd = np.linalg.solve(Mt, g * (tau1 + tau2 + tau3) - (1.0 + P_["dT2"]) * C @ v + f)
+    return dict(A=A, b=b, ups=ups, P=P, M_eff=M_eff, tau1=tau1, tau2=tau2, tau3=tau3, X=X,
+                ups_d=A @ q_dd - b, Omega=P_["Omega"], k_c=P_["k_c"])
+
+
 @pytest.mark.parametrize("trajectory", ["circle", "unicycle"])
 def test_upsilon_dot_decomposition(trajectory):
     """Omega Upsilon_dot = X(delta(t)) + Omega A P tau2 + Omega A M^-1 tau3 (eqs. 34-37).
 
-    Upsilon_dot comes from the true plant (robot.plant_acceleration); X is eq23_vector at the
-    true mass, with the dT1/dT2/f reading of bounds.effective_plant.
+    Every term is computed independently in NumPy (_np_arc_terms): tau3 from its own formula
+    (26-28), not as tau - tau1 - tau2, so a wrong law, plant or X fails. Upsilon_dot and tau come
+    from the library (bounds.upsilon_dot: control.arc and the simulator's plant), X from
+    bounds.eq23_vector at the true mass.
     """
     p = _arr(default_params(trajectory, dT1=0.15, dT2=-0.2, fx=3.0, fy=-2.0, ftheta=0.5, dm=3.0))
     con = traj.get(trajectory)
     rng = np.random.default_rng(2)
     for _ in range(5):
-        t = jnp.asarray(rng.uniform(0, 6))
-        q = jnp.asarray(rng.normal(size=3))
-        v = jnp.asarray(rng.normal(size=3))
-        alpha = jnp.asarray([rng.uniform(0.01, 1.0)])
-        ups, ups_d, _, tau = bounds.upsilon_dot(p, con, t, q, v, alpha)
-        A, b, _ = traj.second_order(con, q, v, t, p)
-        mbar = jnp.stack([p.m, p.m, p.I])
-        tau1 = control.tau1(A, b, mbar, robot.damping_force(q, v, p.L, p.T2))
-        tau2 = -control.robust_map(A, mbar, p.Omega, p.k_c * ups)
-        tau3 = tau - tau1 - tau2
-        m_diag, _ = bounds.effective_plant(p, t, q, v, robot.true_mass(p, t))
-        X = bounds.eq23_vector(p, con, t, q, v, robot.true_mass(p, t))
-        rhs = X + p.Omega * (A @ (tau2 / mbar)) + p.Omega * (A @ (tau3 / m_diag))
-        np.testing.assert_allclose(np.asarray(p.Omega * ups_d), np.asarray(rhs), rtol=1e-9, atol=1e-9)
+        t = rng.uniform(0, 6)
+        q, v = rng.normal(size=3), rng.normal(size=3)
+        alpha = rng.uniform(0.01, 1.0)
+        n = _np_arc_terms(p, con, t, q, v, alpha)
+        ups, ups_d, _, tau = (np.asarray(x) for x in bounds.upsilon_dot(
+            p, con, jnp.asarray(t), jnp.asarray(q), jnp.asarray(v), jnp.asarray([alpha])))
+        np.testing.assert_allclose(ups, n["ups"], rtol=1e-12, atol=1e-12)
+        # eq. (25): the library's law is tau1 + tau2 + tau3 of their own formulas
+        np.testing.assert_allclose(tau, n["tau1"] + n["tau2"] + n["tau3"], rtol=1e-10, atol=1e-9)
+        # the library's plant gives the NumPy plant's Upsilon_dot
+        np.testing.assert_allclose(ups_d, n["ups_d"], rtol=1e-10, atol=1e-9)
+        mass = float(p.m) + float(p.dm) * np.sin(t)  # the true mass m(t)
+        X = np.asarray(bounds.eq23_vector(p, con, jnp.asarray(t), jnp.asarray(q), jnp.asarray(v),
+                                          jnp.asarray(mass)))
+        np.testing.assert_allclose(X, n["X"], rtol=1e-10, atol=1e-9)
+        m_diag, _ = bounds.effective_plant(p, jnp.asarray(t), jnp.asarray(q), jnp.asarray(v), jnp.asarray(mass))
+        np.testing.assert_allclose(np.asarray(m_diag), np.diag(n["M_eff"]), rtol=1e-14)
+        # eq. (34), with the library's Upsilon_dot and X and the independent tau2, tau3
+        Om, A = n["Omega"], n["A"]
+        rhs = X + Om * A @ n["P"] @ n["tau2"] + Om * A @ np.linalg.solve(n["M_eff"], n["tau3"])
+        np.testing.assert_allclose(Om * ups_d, rhs, rtol=1e-9, atol=1e-9)
         # eq. (36): Upsilon^T Omega A P tau2 = -k_c ||Upsilon||^2
-        assert float(ups @ (p.Omega * (A @ (tau2 / mbar)))) == pytest.approx(-float(p.k_c) * float(ups @ ups), rel=1e-10)
+        assert ups @ (Om * A @ n["P"] @ n["tau2"]) == pytest.approx(-n["k_c"] * ups @ ups, rel=1e-10)
+
+
+def test_decomposition_check_can_fail():
+    """The eq. (34) check above is not vacuous: a tau3 off by 1% breaks it."""
+    p = _arr(default_params("circle", dT1=0.15, dm=3.0))
+    con = traj.get("circle")
+    t, q, v, alpha = 1.3, np.array([0.9, 0.4, 0.2]), np.array([0.3, -0.2, 0.1]), 0.4
+    n = _np_arc_terms(p, con, t, q, v, alpha)
+    ups_d = np.asarray(bounds.upsilon_dot(p, con, jnp.asarray(t), jnp.asarray(q), jnp.asarray(v),
+                                          jnp.asarray([alpha]))[1])
+    Om, A = n["Omega"], n["A"]
+    rhs = n["X"] + Om * A @ n["P"] @ n["tau2"] + Om * A @ np.linalg.solve(n["M_eff"], 1.01 * n["tau3"])
+    assert not np.allclose(Om * ups_d, rhs, rtol=1e-9, atol=1e-9)
+
+
+def test_tau12_is_the_law_without_tau3():
+    p = _arr(default_params("unicycle", dm=2.0))
+    con = traj.get("unicycle")
+    t, q, v = 0.7, np.array([1.0, 0.4, 0.3]), np.array([0.2, 0.1, -0.4])
+    n = _np_arc_terms(p, con, t, q, v, 0.5)
+    got = np.asarray(bounds.tau12(p, con, jnp.asarray(t), jnp.asarray(q), jnp.asarray(v)))
+    np.testing.assert_allclose(got, n["tau1"] + n["tau2"], rtol=1e-10, atol=1e-10)
 
 
 # --- eqs. (47)-(49): constants and the ultimate time ---
@@ -168,6 +245,8 @@ def test_d_bar_below_underline_is_explained():
 # --- the certificate against rollouts ---
 
 GAIN_SETS = {
+    # T(d_bar = 2 R, r) is ~354 s: the ultimate bound cannot be tested on 3 s, and the printed
+    # (49) claims T = 0 although ||psi(0)|| > d_bar
     "default": ({}, None),
     # strong leakage: T(d_bar, r) short enough to be tested on a 3 s rollout
     "leaky": ({"k_a": 0.5, "k_b": 5.0}, 0.15),
@@ -190,8 +269,17 @@ def test_bounds_hold_on_rollouts(certified):
     assert ck["max_psi"] <= th["d_r"]
     assert ck["ub_holds"] and ck["ub_holds_from_every_t0"]
     if name == "leaky":
+        # the ultimate bound is tested on this rollout and must hold; so must the settling
         assert th["T_d_bar_r"] < 3.0 and ck["uub"] == "holds"
-    assert ck["uub"] == "holds" or ck["uub"].startswith("untested")
+        assert ck["t_settle"] is not None and ck["t_settle"] <= th["T_d_bar_r"]
+        assert ck["final_psi"] <= th["d_bar"]
+    else:
+        # T(d_bar, r) lies beyond the horizon: the check must say so (not claim "holds"), and the
+        # printed (49), whose T is 0 here, must be caught out by psi(0) itself
+        assert th["T_d_bar_r"] > 3.0
+        assert ck["uub"] == f"untested: T(d_bar, r) = {th['T_d_bar_r']:.4g} s is beyond the simulated 3 s"
+        assert th["T_as_printed"] == 0.0 and ck["r"] > th["d_bar"]
+        assert ck["uub_as_printed"].startswith("violated: ||psi(0 s)||")
 
 
 def test_empirical_alpha_and_v_dot_against_finite_differences(certified):
@@ -228,38 +316,29 @@ def test_empirical_alpha_and_v_dot_against_finite_differences(certified):
     np.testing.assert_allclose(vdot, fd, rtol=1e-3, atol=1e-4 * np.max(np.abs(fd)))
 
 
-# --- CLI ---
+# --- the core alone: no command line, no default but params.default_dt, t_s < T ---
 
-def test_cli_bounds_json(capsys):
-    assert cli.main(["bounds", "--T", "3", "--check"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    th = out["theorem_1"]
-    for key in ("kappa_1", "kappa_2", "kappa_3", "R", "d_r", "xi_1", "xi_2", "T_d_bar_r", "d_bar", "r"):
-        assert isinstance(th[key], float), key
-    assert out["assumption_3"]["rho_c"] == pytest.approx(60 / 60.5 - 1, abs=1e-12)
-    assert out["assumption_4"]["empirical"] is True
-    assert th["d_bar"] == pytest.approx(2 * th["R"])
-    assert out["check"]["ub_holds"]
-
-
-@pytest.mark.parametrize("argv,words", [
-    (["--set", "bogus=1"], "unknown parameter"),
-    (["--set", "k_a=-1"], "k_a must be > 0"),
-    (["--d-bar", "1e-6"], "underline-d"),
-    (["--d-bar", "-1"], "positive"),
-])
-def test_cli_bad_input(capsys, argv, words):
-    assert cli.main(["bounds", "--T", "3"] + argv) == 2
-    cap = capsys.readouterr()
-    assert cap.out == ""
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0] and "Traceback" not in cap.err
+def test_core_imports_no_shell():
+    import ast
+    import inspect
+    tree = ast.parse(inspect.getsource(bounds))
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert not [n for n in names if "cli" in n or "app" in n or n in ("argparse", "matplotlib")], names
+    calls = [n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)]
+    assert "print" not in calls
+    assert "--" not in "".join(n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+                               and isinstance(n.value, str) and "\n" not in n.value)
 
 
-def test_report_markdown_has_the_numbers():
+def test_t_s_not_below_T_is_an_error():
     p = default_params("circle")
-    md = bounds.report_markdown(p, "circle", T=3.0, dt=1e-3)
-    b = bounds.compute_bounds(p, "circle", T=3.0, dt=1e-3, check=True)
-    assert md.startswith("## Theorem 1")
-    assert f"{b['assumption_3']['rho_c']:.4g}" in md and f"{b['theorem_1']['d_r']:.4g}" in md
-    assert "empirical" in md
+    with pytest.raises(ValueError, match="t_s must be smaller than T"):
+        bounds.compute_bounds(p, "circle", T=2.0, dt=1e-3)
+
+
+def test_default_dt_is_params_default_dt():
+    from ukjax.params import default_dt
+    p = default_params("square", t_s=0.2)
+    b = bounds.compute_bounds(p, "square", T=0.5)
+    assert b["dt"] == default_dt("square") == 2.5e-4

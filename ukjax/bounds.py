@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import control, params, robot, sim
+from . import control, robot, sim
 from . import trajectory as traj
 from .params import Params
 
@@ -40,6 +40,12 @@ N_SIGMA = 4    # the phase grid of Sigma along the rollout has 4 N_SIGMA + 1 poi
 
 # --- the uncertain plant in the form (8) ---
 
+def _damping_force(q, q_dot, L, T2):
+    """C q_dot with C = T2 J^T J of eq. (7), from the matrix (independent of the closed loop's
+    closed form). q, q_dot (3,). Returns (3,)."""
+    return robot.damping_matrix(q[2], L, T2) @ q_dot
+
+
 def effective_plant(p: Params, t, q, q_dot, mass):
     """The true plant as eq. (8): (diag of M (3,), C q_dot + G (3,)) for true mass ``mass`` [kg].
 
@@ -47,7 +53,7 @@ def effective_plant(p: Params, t, q, q_dot, mass):
     """
     g = 1.0 + p.dT1
     m_diag = jnp.stack([mass, mass, jnp.broadcast_to(p.I, jnp.shape(mass))]) / g
-    h = robot.damping_force(q, q_dot, p.L, (1.0 + p.dT2) * p.T2) - jnp.stack([p.fx, p.fy, p.ftheta])
+    h = _damping_force(q, q_dot, p.L, (1.0 + p.dT2) * p.T2) - jnp.stack([p.fx, p.fy, p.ftheta])
     return m_diag, h / g
 
 
@@ -117,31 +123,43 @@ def rho_c(p: Params, trajectory="circle", n_theta: int = N_THETA, n_phase: int =
 
 # --- Assumption 4: the left side of eq. (23) ---
 
+def tau12(p: Params, con, t, q, q_dot):
+    """tau1 + tau2 (eqs. 15, 22) of the controller at (t, q, q_dot), from the one ARC law.
+
+    control.arc gives tau1 + tau2 + tau3 (eq. 25); at alpha = 0 the gain Gamma = alpha Gamma_tilde
+    is 0, so sigma = Upsilon Gamma = 0 and tau3 = -W mu(sigma) Gamma (26-28) vanishes exactly.
+    This module therefore needs no copy of the law. Returns (3,).
+    """
+    zero_alpha = jnp.zeros((1,), dtype=jnp.result_type(q_dot))
+    tau, _, _ = control.arc(p, con, "eq51", t, q, q_dot, zero_alpha)
+    return tau
+
+
 def eq23_vector(p: Params, con, t, q, q_dot, mass):
     """Omega A [P_tilde (-C q_dot - G + tau1 + tau2) - P (C_tilde q_dot + G_tilde)] of eq. (23).
 
     Its norm divided by (1 + rho_c) is the left side of (23) for true mass ``mass``; tau1, tau2
     are the controller's (eqs. 15, 22) at (t, q, q_dot). Returns (m,).
     """
-    A, b, ups = traj.second_order(con, q, q_dot, t, p)
+    A = con.A(q, t, p)
     mbar = _mbar(p)
-    h_bar = robot.damping_force(q, q_dot, p.L, p.T2)  # C_bar q_dot + G_bar (G_bar = 0)
-    tau1 = control.tau1(A, b, mbar, h_bar)
-    tau2 = -control.robust_map(A, mbar, p.Omega, p.k_c * ups)
+    h_bar = _damping_force(q, q_dot, p.L, p.T2)  # C_bar q_dot + G_bar (G_bar = 0)
     m_diag, h = effective_plant(p, t, q, q_dot, mass)
     P_tilde = 1.0 / m_diag - 1.0 / mbar
-    inner = P_tilde * (-h + tau1 + tau2) - (h - h_bar) / mbar
+    inner = P_tilde * (-h + tau12(p, con, t, q, q_dot)) - (h - h_bar) / mbar
     return p.Omega * (A @ inner)
 
 
 def upsilon_dot(p: Params, con, t, q, q_dot, alpha, gamma="eq51"):
     """(Upsilon, Upsilon_dot, alpha_dot, tau) on the true closed loop (the simulator's plant).
 
-    Upsilon_dot = d/dt (A q_dot - c) along (q_dot, q_ddot) with q_ddot from robot.plant_acceleration.
+    tau and alpha_dot from control.arc (eqs. 25, 29); the true plant (eqs. 5-7) driven by the
+    wheel voltages U = robot.voltages(tau); Upsilon_dot = d/dt (A q_dot - c) along
+    (q_dot, q_ddot) by one jvp. All (k,) arrays.
     """
     tau, alpha_dot, _ = control.arc(p, con, gamma, t, q, q_dot, alpha)
-    U = robot.voltages_fast(tau, q[2], p.L, p.T1)
-    q_dd = robot.plant_acceleration(p, t, q, q_dot, U)
+    U = robot.voltages(tau, q[2], p.L, p.T1)
+    q_dd = jnp.stack(robot.plant_acceleration(p, t, q_dot, robot.motor_force(p, q[2], U)))
 
     def ups_fn(qq, vv, tt):
         return con.A(qq, tt, p) @ vv - con.c(qq, tt, p)
@@ -247,18 +265,17 @@ def compute_bounds(p: Params, trajectory="circle", T: float = 20.0, dt: float | 
 
     Args:
       p: Params (Python floats). trajectory: name or Constraint. T, dt: rollout [s] (dt None:
-        the trajectory's default step, params.DEFAULT_DT).
+        the trajectory's default step, params.default_dt, resolved by sim.Config).
       d_bar: ultimate bound for T(d_bar, r); default 2 R. A d_bar <= underline d raises
         ValueError (explained); the default 2 R below it gives T = None with a note instead.
       check: also compare the rollout's ||psi(t)|| with d(r) and T(d_bar, r).
     Returns: a JSON-ready dict (floats, bools, strings, None).
+    Raises: ValueError for a bad T, dt, d_bar or t_s >= T (before any compute).
     """
-    if dt is None:
-        name = trajectory if isinstance(trajectory, str) else trajectory.name
-        dt = getattr(params, "DEFAULT_DT", {}).get(name, 1e-3)
     cfg = sim.Config(trajectory=trajectory, controller="arc", gamma="eq51", T=T, dt=dt, record_every=1)
     if d_bar is not None and not (math.isfinite(d_bar) and d_bar > 0):
         raise ValueError(f"d_bar must be a positive number, got {d_bar}")
+    sim.check_run(cfg, p)
     pts = jax.device_get(_evaluate(cfg, _as_arrays(p), n_sigma, n_theta, n_phase))
     pts = {k: np.asarray(v, dtype=float) if k != "diverged" else bool(v) for k, v in pts.items()}
     pts["t_s"] = float(p.t_s)
@@ -303,7 +320,7 @@ def compute_bounds(p: Params, trajectory="circle", T: float = 20.0, dt: float | 
         if not default_dbar:
             raise
         th["T_d_bar_r"] = th["T_corless_leitmann"] = th["T_as_printed"] = None
-        th["T_note"] = f"the default d_bar = 2 R is not above underline-d: {err}; pass --d-bar"
+        th["T_note"] = f"the default d_bar = 2 R is not above underline-d: {err}"
     th["readings"] = {
         "psi": "psi = (Upsilon, alpha_tilde - alpha) with the empirical alpha",
         "eq47": "||psi|| where (47) prints ||Upsilon||",
@@ -412,52 +429,3 @@ def _verdict(res):
     if not res["lyapunov_47_holds"]:
         words.append("the Lyapunov inequality (47) FAILS at some recorded state")
     return "; ".join(words)
-
-
-def report_markdown(p: Params, trajectory="circle", T: float = 20.0, dt: float | None = None) -> str:
-    """A Markdown section "Theorem 1, computed" for report.md (runs compute_bounds with check)."""
-    b = compute_bounds(p, trajectory, T=T, dt=dt, check=True)
-    a3 = b["assumption_3"]
-    lines = ["## Theorem 1, computed (`ukjax bounds --check`)", ""]
-    if b["theorem_1"] is None:
-        return "\n".join(lines + [f"rho_c = {a3['rho_c']:.6g}: Assumption 3 fails, no bound.", ""])
-    th, a4, ck = b["theorem_1"], b["assumption_4"], b["check"]
-
-    def f(v):
-        return "n/a" if v is None else f"{v:.4g}"
-
-    lines += [
-        f"Trajectory {b['trajectory']}, T = {b['T']:.4g} s, the adaptive robust control's gains.",
-        "",
-        "| quantity | value |", "| --- | --- |",
-        f"| rho_c (eq. 21), Assumption 3 {'holds' if a3['holds'] else 'fails'} | {f(a3['rho_c'])} |",
-        f"| alpha (Assumption 4, empirical: max along the rollout) | {f(a4['alpha'])} |",
-        f"| kappa_1, kappa_2, kappa_3 (eq. 47) | {f(th['kappa_1'])}, {f(th['kappa_2'])}, {f(th['kappa_3'])} |",
-        f"| xi_1, xi_2 | {f(th['xi_1'])}, {f(th['xi_2'])} |",
-        f"| R (eq. 48) | {f(th['R'])} |",
-        f"| r = norm of psi(0) | {f(th['r'])} |",
-        f"| d(r) (eq. 48) vs measured max norm of psi | {f(th['d_r'])} vs {f(ck['max_psi'])} |",
-        f"| underline d, d_bar | {f(th['d_underline'])}, {f(th['d_bar'])} |",
-        f"| T(d_bar, r) (eq. 49, corrected) vs measured settling time | {f(th['T_d_bar_r'])} s vs {f(ck['t_settle'])} s |",
-        f"| T as printed / Corless-Leitmann | {f(th['T_as_printed'])} s / {f(th['T_corless_leitmann'])} s |",
-        f"| ultimate tracking-error bound underline-d / lam vs measured e_max (t >= t_s) | "
-        f"{f(th.get('e_ultimate_bound'))} m vs {f(ck.get('e_max_after_t_s'))} m |",
-        f"| Lyapunov inequality (47) along the rollout | {'holds' if ck['lyapunov_47_holds'] else 'FAILS'} |",
-        "",
-        f"Verdict: {ck['verdict']}.",
-        "",
-        "psi = (Upsilon, alpha_tilde - alpha); alpha is empirical, so these bounds certify this "
-        "trajectory only. Eq. (49) as printed is corrected (see README).",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def run_bounds_cli(args) -> None:
-    """``ukjax bounds``: print the certificate as JSON on stdout."""
-    import json
-    from .cli import default_dt, resolve_params
-    p = resolve_params(args.trajectory, None, args.gains, args.set)
-    res = compute_bounds(p, args.trajectory, T=args.T, dt=default_dt(args.trajectory, args.dt),
-                         d_bar=args.d_bar, check=args.check)
-    print(json.dumps(res, indent=2, allow_nan=True))
