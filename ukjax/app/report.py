@@ -1,6 +1,7 @@
-"""What `ukjax simulate` and `ukjax reproduce` write: metrics, trajectories, figures, Table 2, report.
+"""The `ukjax simulate` and `ukjax reproduce` commands: metrics, trajectories, figures, Table 2, report.
 
-Library functions (the CLI only parses arguments and calls them).
+cli.py calls ``run_simulate_cmd`` and ``run_reproduce_cmd`` with the parsed flags; the writers
+below (``run_simulate``, ``run_reproduce``) take resolved Config / Params and are usable from Python.
 """
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ import time
 import jax
 import numpy as np
 
-from . import files
-from ..params import DEFAULT_DT, Params, default_params
-from ..sim import Config, METRIC_NAMES, simulate
+from . import common, files
+from ..params import Params, default_params
+from ..sim import Config, check_run, simulate
 
 #: The paper's Table 2 (circle only; the paper gives no table for the square).
 PAPER_TABLE2 = {
@@ -31,8 +32,7 @@ TABLE_ROWS = [("e_x_rms", "e_x RMS [m]"), ("e_y_rms", "e_y RMS [m]"), ("e_rms", 
 
 def config_dict(cfg: Config, p: Params) -> dict:
     """Every resolved value of a run (for metrics.json and reports)."""
-    traj = cfg.trajectory if isinstance(cfg.trajectory, str) else cfg.trajectory.name
-    return {"trajectory": traj, "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.n_steps * cfg.step,
+    return {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.n_steps * cfg.step,
             "dt": cfg.step, "n_steps": cfg.n_steps, "integrator": "RK4 (fixed step)",
             "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
             "params": {k: float(v) for k, v in p._asdict().items()}}
@@ -44,7 +44,7 @@ def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None):
     numbers: optional dict name -> figure number (paper numbering) used in file names.
     """
     from . import plots
-    traj = cfg.trajectory if isinstance(cfg.trajectory, str) else cfg.trajectory.name
+    traj = cfg.trajectory_name
     names = numbers or {"path": "path", "x": "x", "y": "y", "U": "voltages", "e": "error", "alpha": "alpha"}
     T = cfg.n_steps * cfg.step
     zoom = (0.0, 1.5) if T > 6 else None
@@ -85,6 +85,28 @@ def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = No
     return res.metrics
 
 
+def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
+                     dt=None, x32=False, gamma="eq51", record_every=10):
+    """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
+
+    Args (the parsed flags): out folder; trajectory; controller (None: the gains file's, else
+      arc); gains file; set ("NAME=VALUE" items); T, dt [s] (dt None: the trajectory's default);
+      x32 (JAX is configured by cli.py before this runs); gamma; record_every.
+    Raises: ValueError / OSError with a one-line message, before anything is written.
+    """
+    # Config first (as before): bad names and numbers of the run are reported before the gains
+    cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
+                 T=T, dt=dt, record_every=max(0, record_every))
+    ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set)
+    if ctrl != cfg.controller:
+        cfg = dataclasses.replace(cfg, controller=ctrl)
+    check_run(cfg, p)
+    files.check_writable(out)
+    metrics = run_simulate(cfg, p, out)
+    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
+    return 0
+
+
 def _fmt(v):
     if v is None:
         return "-"
@@ -123,18 +145,34 @@ FIG_CAPTIONS = {
 }
 
 
+def reproduce_configs(T=20.0, dt=None):
+    """The four runs of Table 2: {(trajectory, controller): (Config, Params)}, paper defaults.
+
+    dt: RK4 step [s]; None takes params.default_dt per trajectory. Records every 10 ms.
+    Raises ValueError (before any compute) for a bad T or dt, or t_s >= T.
+    """
+    runs = {}
+    for traj in ("circle", "square"):
+        for ctrl in ("arc", "pid"):
+            cfg = Config(trajectory=traj, controller=ctrl, T=T, dt=dt)
+            cfg = dataclasses.replace(cfg, record_every=max(1, int(round(0.01 / cfg.dt))))
+            p = default_params(traj)
+            check_run(cfg, p)
+            runs[traj, ctrl] = (cfg, p)
+    return runs
+
+
 def reproduce_tables(T=20.0, dt=None):
     """Run circle and square with ARC and PID (paper defaults). Returns (table, records, configs).
 
-    dt: RK4 step [s]; None takes params.DEFAULT_DT per trajectory. Records every 10 ms.
+    dt: RK4 step [s]; None takes params.default_dt per trajectory. Records every 10 ms.
     """
     table, records, cfgs = {}, {}, {}
+    runs = reproduce_configs(T, dt)
     for traj in ("circle", "square"):
         table[traj], records[traj] = {}, {}
-        h = DEFAULT_DT[traj] if dt is None else dt
         for ctrl in ("arc", "pid"):
-            cfg = Config(trajectory=traj, controller=ctrl, T=T, dt=h, record_every=max(1, int(round(0.01 / h))))
-            p = default_params(traj)
+            cfg, p = runs[traj, ctrl]
             res = simulate(cfg, p)
             table[traj][ctrl] = res.metrics
             records[traj][ctrl] = dict(res.record, t_s=float(p.t_s))
@@ -162,6 +200,20 @@ def fig8_9_markdown(arrays: dict) -> str:
     return "\n".join(lines)
 
 
+def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False):
+    """``ukjax reproduce``: Table 2, the figures and report.md into ``out``; prints the report's path.
+
+    Args (the parsed flags): out folder; T, dt [s] (dt None: per trajectory); x32 (JAX is
+      configured by cli.py before this runs); no_sweep (skip Figs. 8-9).
+    Raises: ValueError / OSError with a one-line message, before anything is written.
+    """
+    reproduce_configs(T, dt)  # bad T, dt or t_s >= T: an error before any compute
+    files.check_writable(out)
+    run_reproduce(out, T=T, dt=dt, with_sweep=not no_sweep)
+    print(f"wrote {os.path.join(out, 'report.md')}")
+    return 0
+
+
 def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep: bool = True) -> dict:
     """`ukjax reproduce`: Table 2, Figs. 2-7 and 10-13 (8-9 from the k_a x k_b sweep), report.md."""
     t0 = time.perf_counter()
@@ -176,16 +228,12 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
         figs += list(FIG_NUMBERS[traj].values())
     extra_sections = []
     if with_sweep:
-        from ..sweep import figs_8_9
+        from .sweep import figs_8_9  # the sweep shell (ukjax/app/sweep.py), imported only when used
         res = figs_8_9(out, T=T, dt=cfgs["circle"].step)
         extra_sections.append(fig8_9_markdown(res["result"].arrays))
         figs += ["fig08", "fig09"]
-    try:
-        from ..bounds import report_markdown as bounds_markdown
-    except ImportError:
-        bounds_markdown = None
-    if bounds_markdown is not None:
-        extra_sections.append(bounds_markdown(default_params("circle"), "circle"))
+    from .bounds import report_markdown as bounds_markdown
+    extra_sections.append(bounds_markdown(default_params("circle"), "circle"))
     wall = time.perf_counter() - t0
     lines = ["# ukjax reproduction of Sun et al., UK adaptive robust control of an omnidirectional robot", "",
              f"Generated by `ukjax reproduce` in {wall:.1f} s on {platform.machine()} "
