@@ -23,12 +23,22 @@ def test_jacobian_is_rotation_then_wheel_projection():
         np.testing.assert_allclose(np.asarray(robot.wheel_jacobian(jnp.asarray(th), jnp.asarray(L))), W @ R, atol=1e-13)
 
 
-def test_voltages_closed_form_matches_solve():
+def test_voltages_solve_the_input_map():
+    """U = voltages(tau) solves T1 J^T U = tau (a NumPy solve of eq. 7's input matrix)."""
+    for th in RNG.uniform(-4, 4, 5):
+        tau = RNG.normal(size=3) * 20
+        U = np.asarray(jnp.stack(robot.voltages(jnp.asarray(tau), jnp.asarray(th), jnp.asarray(0.3), jnp.asarray(1.5))))
+        B = 1.5 * np.asarray(robot.wheel_jacobian(jnp.asarray(th), jnp.asarray(0.3))).T
+        np.testing.assert_allclose(U, np.linalg.solve(B, tau), rtol=1e-12, atol=1e-12)
+
+
+def test_ideal_motor_force_is_the_motors_force_at_the_commanded_voltages():
+    p = default_params("circle", dT1=0.13)
     for th in RNG.uniform(-4, 4, 5):
         tau = jnp.asarray(RNG.normal(size=3) * 20)
-        a = robot.voltages_fast(tau, jnp.asarray(th), jnp.asarray(0.3), jnp.asarray(1.5))
-        b = robot.voltages(tau, jnp.asarray(th), jnp.asarray(0.3), jnp.asarray(1.5))
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        U = robot.voltages(tau, jnp.asarray(th), p.L, p.T1)
+        np.testing.assert_allclose(np.asarray(jnp.stack(robot.motor_force(p, jnp.asarray(th), U))),
+                                   np.asarray(jnp.stack(robot.ideal_motor_force(p, tau))), rtol=1e-12, atol=1e-11)
 
 
 def test_plant_from_wheel_forces():
@@ -47,7 +57,8 @@ def test_plant_from_wheel_forces():
         fY = F[0] * np.cos(th) - F[1] * np.cos(th - phi) - F[2] * np.cos(th + phi)
         torque = (F[0] + F[1] + F[2]) * p.L
         expect = np.array([(fX + p.fx) / m, (fY + p.fy) / m, (torque + p.ftheta) / p.I])
-        got = robot.plant_acceleration(p, jnp.asarray(t), jnp.asarray(q), jnp.asarray(qd), jnp.asarray(U))
+        force = robot.motor_force(p, jnp.asarray(th), jnp.asarray(U))
+        got = jnp.stack(robot.plant_acceleration(p, jnp.asarray(t), jnp.asarray(qd), force))
         np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-12)
 
 

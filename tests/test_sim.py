@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import pytest
 
 from ukjax import sim
+from ukjax.objective import objective
 from ukjax.params import DEFAULT_DT, Params, default_params, PARAM_NAMES
 from ukjax.sim import Config, rollout, simulate
 
@@ -57,7 +58,7 @@ def test_peak_voltage_matches_reference_record():
 
 def test_vmap_equals_loop_and_no_recompile():
     cfg = Config(T=0.5)
-    base = default_params("circle")
+    base = default_params("circle", t_s=0.2)
     ks = jnp.array([0.5, 2.0, 6.0])
     axes = Params(*[0 if f == "k_a" else None for f in PARAM_NAMES])
     batched = jax.jit(jax.vmap(lambda p: rollout(cfg, p)[0], in_axes=(axes,)))(base._replace(k_a=ks))
@@ -114,7 +115,7 @@ def test_reverse_mode_finite_at_zero_error():
     def loss(gains):
         p = p0._replace(k_c=gains[0], eps=gains[1], k_a=gains[2], k_b=gains[3], lam=gains[4])
         m, _ = rollout(cfg, p)
-        return m["objective"] + m["e_max"] + m["e_ss_rms"]
+        return objective(m) + m["e_max"] + m["e_ss_rms"]
 
     g = jax.jit(jax.grad(loss))(jnp.array([8.0, 1e-3, 2.0, 0.1, 4.0]))
     assert np.all(np.isfinite(np.asarray(g)))
@@ -142,36 +143,91 @@ def test_bad_config():
 
 
 @pytest.mark.parametrize("name", ["circle", "square"])
-def test_planar_fast_path_equals_general_law(name):
-    """The closed-form structure-of-arrays law (planar constraints) vs the general small-matrix
-    law (control.arc with second_order's autodiff b) and the voltage-driven plant."""
-    import dataclasses as dc
-    from ukjax import control, robot, trajectory as traj
+def test_planar_field_equals_general_field_and_voltage_driven_plant(name):
+    """The closed-loop field with the planar closed forms vs the general geometry (second_order's
+    autodiff b, m x m solves), and the plant driven by the voltages themselves."""
+    from ukjax import control, loop, robot, trajectory as traj
     con = traj.get(name)
-    general = dc.replace(con, name=name + "_general", planar=False)
-    traj.register(general)
+    general = traj.Constraint(name + "_general", con.A, con.c, con.path)
+    rng = np.random.default_rng(5)
+    p = default_params(name, dT1=0.1, dT2=-0.1, fx=0.3, ftheta=0.02)
+    p = Params(*(jnp.asarray(v) for v in p))
+    for gamma in ("eq51", "eq50"):
+        fast = loop.vector_field(con, control.make(con, "arc", gamma), p)
+        gen = loop.vector_field(general, control.make(general, "arc", gamma), p)
+        for _ in range(4):
+            q, qd, t = rng.normal(size=3), rng.normal(size=3), rng.uniform(0.1, 10)
+            alpha = rng.uniform(0.1, 1.0, size=1 if gamma == "eq51" else 3)
+            y = loop.LoopState(tuple(jnp.asarray(q)), tuple(jnp.asarray(qd)), tuple(jnp.asarray(alpha)))
+            dy_fast, g_fast = fast(jnp.asarray(t), y, True)
+            dy_gen, g_gen = gen(jnp.asarray(t), y, True)
+            np.testing.assert_allclose(jnp.stack(jax.tree.leaves(dy_fast)), jnp.stack(jax.tree.leaves(dy_gen)), rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(jnp.stack(g_fast.U), jnp.stack(g_gen.U), rtol=1e-10, atol=1e-9)
+            tau, _, _ = control.arc(p, general, gamma, jnp.asarray(t), jnp.asarray(q), jnp.asarray(qd), jnp.asarray(alpha))
+            U = robot.voltages(tau, jnp.asarray(q[2]), p.L, p.T1)
+            qdd = robot.plant_acceleration(p, jnp.asarray(t), jnp.asarray(qd), robot.motor_force(p, jnp.asarray(q[2]), U))
+            np.testing.assert_allclose(jnp.stack(dy_fast.q_dot), jnp.stack(qdd), rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(jnp.stack(g_fast.U), jnp.stack(U), rtol=1e-10, atol=1e-9)
+
+
+def test_config_holds_the_constraint_and_the_default_dt():
+    from ukjax import trajectory as traj
+    from ukjax.params import default_dt
+    for name in ("circle", "square", "unicycle"):
+        cfg = Config(trajectory=name)
+        assert cfg.constraint is traj.get(name) and cfg.trajectory_name == name
+        assert cfg.dt == default_dt(name) == DEFAULT_DT[name]
+    assert Config(trajectory="square") == Config(trajectory="square", dt=DEFAULT_DT["square"])
+
+
+def test_reregistered_path_compiles_anew():
+    """jit caches are keyed by the Constraint itself: a new path under an old name is a new run."""
+    import ukjax
+    def reg(offset):
+        return ukjax.register_trajectory(ukjax.path_constraint(
+            "test-moving", lambda t: jnp.stack([0.5 * jnp.sin(t) + offset, 0.5 * jnp.cos(t)])))
     try:
-        rng = np.random.default_rng(5)
-        p = default_params(name, dT1=0.1, dT2=-0.1, fx=0.3, ftheta=0.02)
-        for gamma in ("eq51", "eq50"):
-            cfg_fast = Config(trajectory=name, gamma=gamma)
-            cfg_gen = Config(trajectory=name + "_general", gamma=gamma)
-            for _ in range(4):
-                q, qd, t = rng.normal(size=3), rng.normal(size=3), rng.uniform(0.1, 10)
-                alpha = rng.uniform(0.1, 1.0, size=cfg_fast.n_alpha)
-                y = sim.Y(tuple(jnp.asarray(q)), tuple(jnp.asarray(qd)), tuple(jnp.asarray(alpha)), (jnp.asarray(0.0),) * 3)
-                dy_fast, U_fast = sim.rhs(cfg_fast, p, jnp.asarray(t), y)
-                dy_gen, U_gen = sim.rhs(cfg_gen, p, jnp.asarray(t), y)
-                np.testing.assert_allclose(jnp.stack(jax.tree.leaves(dy_fast)), jnp.stack(jax.tree.leaves(dy_gen)), rtol=1e-10, atol=1e-10)
-                np.testing.assert_allclose(U_fast, U_gen, rtol=1e-10, atol=1e-9)
-                # and the plant driven by the voltages themselves
-                tau, _, _ = control.arc(p, general, gamma, jnp.asarray(t), jnp.asarray(q), jnp.asarray(qd), jnp.asarray(alpha))
-                U = robot.voltages(tau, jnp.asarray(q[2]), p.L, p.T1)
-                qdd = robot.plant_acceleration(p, jnp.asarray(t), jnp.asarray(q), jnp.asarray(qd), U)
-                np.testing.assert_allclose(jnp.stack(dy_fast.q_dot), qdd, rtol=1e-10, atol=1e-10)
-                np.testing.assert_allclose(jnp.stack(U_fast), U, rtol=1e-10, atol=1e-9)
+        reg(0.0)
+        a = simulate(Config(trajectory="test-moving", T=1.0), default_params("test-moving", t_s=0.5)).metrics
+        reg(0.3)
+        p = default_params("test-moving", t_s=0.5)
+        assert abs(p.x0 - 0.3) < 1e-12  # starts on the new path
+        b = simulate(Config(trajectory="test-moving", T=1.0), p).metrics
+        # same shape relative to its path, so identical errors; but a stale cache would have
+        # used the old path with the new start point: an error of 0.3 m
+        np.testing.assert_allclose(b["e_rms"], a["e_rms"], rtol=1e-9, atol=1e-12)
+        assert b["e_rms"] < 1e-3
     finally:
-        del traj.TRAJECTORIES[name + "_general"]
+        del ukjax.TRAJECTORIES["test-moving"]
+
+
+def test_user_path_starts_on_the_path_with_its_velocity():
+    import ukjax
+    con = ukjax.path_constraint("test-eight", lambda t: jnp.stack([jnp.sin(t), jnp.sin(t) * jnp.cos(t)]))
+    ukjax.register_trajectory(con)
+    try:
+        p = default_params("test-eight")
+        np.testing.assert_allclose([p.x0, p.y0, p.vx0, p.vy0, p.theta0, p.omega0], [0, 0, 1, 1, 0, 0], atol=1e-12)
+        m = simulate(Config(trajectory="test-eight", T=1.0), p._replace(t_s=0.5, dm=0.0)).metrics
+        assert m["e_max"] < 1e-9 and m["U_peak"] < 60  # no start-up spike (the old start gave 495 V)
+    finally:
+        del ukjax.TRAJECTORIES["test-eight"]
+
+
+def test_settling_time_must_be_inside_the_run():
+    with pytest.raises(ValueError, match="t_s must be smaller than T"):
+        simulate(Config(T=2.0), default_params("circle"))
+    with pytest.raises(ValueError, match="t_s must be smaller than T"):
+        sim.check_run(Config(T=1.0), default_params("circle", t_s=1.5))
+    sim.check_run(Config(T=2.5), default_params("circle"))
+
+
+def test_result_code_says_diverged():
+    from ukjax import integrate
+    cfg = Config(T=0.5, max_state=3.0)
+    m, _ = run(cfg, default_params("circle", x0=5.0))
+    assert bool(m["diverged"]) and integrate.RESULTS.diverged == 1
+    assert all(np.isfinite(float(v)) for v in m.values())
 
 
 @pytest.mark.slow
@@ -190,7 +246,7 @@ def test_full_horizon_matches_reference(trajectory, controller):
 
 def test_peak_weight_in_objective():
     from ukjax.objective import Weights, objective, U_PEAK_REF
-    m = _metrics(Config(T=0.5), default_params("circle"))
+    m = simulate(Config(T=0.5), default_params("circle", t_s=0.2)).metrics
     base = objective(m)
     np.testing.assert_allclose(base, m["objective"], rtol=1e-12)
     np.testing.assert_allclose(objective(m, Weights(w_peak=2.0)) - base, 2.0 * m["U_peak"] / U_PEAK_REF, rtol=1e-12)
