@@ -376,6 +376,11 @@ def test_cli_sweep_and_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "empty list" in err[0]
     assert not target.exists()
+    for flag, value, words in (("--chunk", "0", "--chunk must be an integer >= 1, got 0"),
+                               ("--devices", "9", "--devices must be between 1 and 2")):
+        assert cli.main(["sweep", path, "--out", str(target), flag, value]) == 2
+        assert words in capsys.readouterr().err
+        assert not target.exists()
     # --resume onto a folder of another spec: refused, nothing overwritten
     other = _write(tmp_path, SPEC.replace("seed = 3", "seed = 4"), "other.toml")
     mtime = os.path.getmtime(out / "results.npz")

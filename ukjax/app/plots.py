@@ -116,7 +116,7 @@ def alpha_figure(rec, title=""):
     ax.set_title(title or "Adaptive parameter")
     return fig
 
-# --- sweep heatmaps (sweep.py) ---
+# --- sweep heatmaps (app/sweep.py; panel data from ukjax.sweep.heatmap_panels) ---
 def _cell_edges(v, log):
     """Cell boundaries around grid values v (geometric midpoints on a log axis)."""
     v = np.asarray(v, float)
