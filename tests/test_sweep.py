@@ -192,8 +192,7 @@ def test_core_is_pure():
     """The core module imports no file, print, progress or plotting machinery, nor the shell."""
     import ast
     tree = ast.parse(open(sweep.__file__, encoding="utf-8").read())
-    # run_sweep_cli: the transitional shim for cli.py (goes when cli calls ukjax.app.sweep.run)
-    body = [n for n in tree.body if getattr(n, "name", None) != "run_sweep_cli"]
+    body = list(tree.body)
     names = set()
     for node in (n for top in body for n in ast.walk(top)):
         if isinstance(node, ast.Import):

@@ -1,30 +1,15 @@
-"""Command line: a thin argparse layer over the library functions (``ukjax --help``).
+"""ukjax: simulate, sweep and tune Udwadia-Kalaba adaptive robust control of an omnidirectional robot.
 
-Errors of the user's making (bad names, values, files, paths) print one line on stderr and exit
-with status 2; nothing is half-written. JAX is configured here, before any array exists: one
-XLA host device per core (so sweeps use every core), and float64 unless --x32.
+This module is argparse only: it parses the flags, configures JAX (one XLA host device per
+core, float64 unless --x32) before any array exists, and calls one shell function per command
+(ukjax.app.*) with the parsed flags as keyword arguments. Errors of the user's making (bad
+names, values, files, paths) print one line on stderr and exit with status 2.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
-
-
-class UsageError(Exception):
-    """A problem with the user's input: reported in one line, exit status 2."""
-
-
-def resolve_params(trajectory: str, controller: str | None, gains: str | None, sets: list | None):
-    """Transitional: app.common.resolve_run without the controller (the app modules replace it)."""
-    from .app.common import resolve_run
-    return resolve_run("run", trajectory, controller, gains, sets, warn_unused=False)[1]
-
-
-def default_dt(trajectory: str, dt: float | None) -> float:
-    """Transitional: the user's --dt, or params.default_dt."""
-    from .params import default_dt as _default
-    return float(dt) if dt is not None else _default(trajectory)
 
 
 def _configure_jax(x32: bool, devices: int | None = None):
@@ -40,7 +25,7 @@ def _common(p, trajectory=True, controller=True):
     if trajectory:
         p.add_argument("--trajectory", default="circle", help="circle (eq. 52), square (eq. 53) or unicycle (nonholonomic example)")
     if controller:
-        p.add_argument("--controller", default="arc", help="arc (adaptive robust, default) or pid")
+        p.add_argument("--controller", default=None, help="arc (adaptive robust) or pid (default: the gains file's controller, else arc)")
     p.add_argument("--gains", metavar="FILE.json", help="JSON file of parameter values (e.g. gains.json written by `ukjax tune`)")
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="set one parameter (repeatable); see README for names")
     p.add_argument("--T", type=float, default=20.0, help="simulated time [s] (default 20)")
@@ -56,7 +41,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    from . import __version__
     ap = _Parser(prog="ukjax", description=__doc__.splitlines()[0])
+    ap.add_argument("--version", action="version", version=f"ukjax {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
@@ -105,64 +92,33 @@ def build_parser():
     return ap
 
 
+#: command -> (module, function) of the shell; called with the parsed flags as keywords
+COMMANDS = {
+    "simulate": ("ukjax.app.report", "run_simulate_cmd"),
+    "reproduce": ("ukjax.app.report", "run_reproduce_cmd"),
+    "sweep": ("ukjax.app.sweep", "run"),
+    "tune": ("ukjax.app.tune", "run"),
+    "bounds": ("ukjax.app.bounds", "run"),
+    "bench": ("ukjax.bench", "run"),
+}
+
+
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    kwargs = {k: v for k, v in vars(args).items() if k != "command"}
     try:
         _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))
-        handler = globals()[f"_cmd_{args.command}"]
-        handler(args)
-    except (UsageError, ValueError, OSError) as err:
+        import importlib
+        module, name = COMMANDS[args.command]
+        code = getattr(importlib.import_module(module), name)(**kwargs)
+    except (ValueError, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ukjax {args.command}: interrupted", file=sys.stderr)
         return 130
-    return 0
-
-
-def _check_run_args(args):
-    from .app.files import check_writable
-    if getattr(args, "out", None):
-        check_writable(args.out)
-
-
-def _cmd_simulate(args):
-    from .sim import Config
-    from .app.report import run_simulate
-    cfg = Config(trajectory=args.trajectory, controller=args.controller, gamma=args.gamma,
-                 T=args.T, dt=default_dt(args.trajectory, args.dt), record_every=max(0, args.record_every))
-    p = resolve_params(args.trajectory, args.controller, args.gains, args.set)
-    _check_run_args(args)
-    metrics = run_simulate(cfg, p, args.out)
-    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
-
-
-def _cmd_reproduce(args):
-    from .app.report import run_reproduce
-    _check_run_args(args)
-    run_reproduce(args.out, T=args.T, dt=args.dt, with_sweep=not args.no_sweep)
-    print(f"wrote {os.path.join(args.out, 'report.md')}")
-
-
-def _cmd_sweep(args):
-    from .sweep import run_sweep_cli
-    run_sweep_cli(args)
-
-
-def _cmd_tune(args):
-    from .tune import run_tune_cli
-    run_tune_cli(args)
-
-
-def _cmd_bounds(args):
-    from .bounds import run_bounds_cli
-    run_bounds_cli(args)
-
-
-def _cmd_bench(args):
-    from .bench import run_bench_cli
-    run_bench_cli(args)
+    return int(code or 0)
 
 
 if __name__ == "__main__":

@@ -527,12 +527,3 @@ def heatmap_outputs(spec: Spec, h: dict, sensitivity: bool = False) -> list:
     if sensitivity:
         out += [(f"{h['name']}_d_{p}", [f"d_{h['metric']}_d_{p}"]) for p in spec.grid]
     return out
-
-
-# ---------------------------------------------------------------- transitional
-
-def run_sweep_cli(args):
-    """Transitional shim for cli.py (removed when cli calls ukjax.app.sweep.run directly)."""
-    from .app.sweep import run  # noqa: the shell; this import goes with the shim
-    return run(args.spec, args.out, resume=args.resume, devices=args.devices, chunk=args.chunk,
-               x32=args.x32, sensitivity=args.sensitivity, no_progress=args.no_progress)
