@@ -48,8 +48,11 @@ def _best(Kp, Ki, Kd, m):
     return i, ok
 
 
-def choose_pid_gains(T=20.0, dt=1e-3, verbose=True):
-    """Run the two-stage grid search; returns dict(Kp, Ki, Kd, objective, metrics)."""
+def choose_pid_gains(T=20.0, dt=1e-3, log=None):
+    """Run the two-stage grid search; returns dict(Kp, Ki, Kd, objective, metrics).
+
+    log: optional callable given one line per stage (the script prints them).
+    """
     kp, ki, kd = np.geomspace(10, 1e4, 13), np.concatenate([[0.0], np.geomspace(1, 3e3, 8)]), np.geomspace(2, 400, 12)
     best = None
     for stage in range(2):
@@ -59,8 +62,8 @@ def choose_pid_gains(T=20.0, dt=1e-3, verbose=True):
         i, ok = _best(Kp, Ki, Kd, m)
         best = dict(Kp=float(Kp[i]), Ki=float(Ki[i]), Kd=float(Kd[i]), objective=float(m["objective"][i]),
                     metrics={k: float(v[i]) for k, v in m.items()}, feasible=int(ok.sum()), evaluated=len(Kp))
-        if verbose:
-            print(f"stage {stage}: {len(Kp)} rollouts, {ok.sum()} within the voltage cap; best {best}")
+        if log is not None:
+            log(f"stage {stage}: {len(Kp)} rollouts, {ok.sum()} within the voltage cap; best {best}")
         # refine: a finer log grid over one step of the coarse grid each side
         f = lambda v, lo: np.geomspace(max(v / 1.8, lo), v * 1.8, 7) if v > 0 else np.concatenate([[0.0], np.geomspace(0.5, 2, 3)])
         kp, ki, kd = f(best["Kp"], 1e-3), f(best["Ki"], 1e-3), f(best["Kd"], 1e-3)
@@ -69,4 +72,4 @@ def choose_pid_gains(T=20.0, dt=1e-3, verbose=True):
 
 if __name__ == "__main__":
     jax.config.update("jax_enable_x64", True)
-    print(choose_pid_gains())
+    print(choose_pid_gains(log=print))

@@ -108,8 +108,8 @@ def write_npz(path: str, **arrays) -> None:
 
 def save_figure(fig, path: str, dpi: int = 120) -> None:
     """Save a matplotlib figure atomically (format from the final name's extension) and close it."""
-    import matplotlib.pyplot as plt
+    from . import plots  # the one module that imports matplotlib
     ext = os.path.splitext(path)[1]
     with atomic_path(path, suffix=ext) as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=ext.lstrip(".") or "png")
-    plt.close(fig)
+    plots.close(fig)

@@ -13,6 +13,11 @@ STYLES = {"ideal": dict(color="k", ls="--", lw=1.2), "arc": dict(color="tab:red"
 LABELS = {"ideal": "ideal trajectory", "arc": "adaptive robust control", "pid": "PID control"}
 
 
+def close(fig) -> None:
+    """Release a figure (pyplot keeps every open figure alive otherwise)."""
+    plt.close(fig)
+
+
 def _style(name):
     return STYLES.get(name, {}), LABELS.get(name, name)
 
