@@ -9,7 +9,7 @@ from ukjax.params import default_params
 from ukjax.sim import METRIC_NAMES, Config, simulate
 
 CFG = Config(T=0.5)
-BASE = default_params("circle")
+BASE = default_params("circle", t_s=0.2)
 SWEPT = ("k_a", "k_b")
 VALUES = np.array([[0.5, 0.01], [2.0, 0.1], [8.0, 1.0], [1.0, 0.5], [4.0, 0.05]])
 
@@ -109,9 +109,9 @@ def test_divergence_is_flagged_and_metrics_stay_finite():
 
 
 def test_bad_arguments():
-    with pytest.raises(ValueError, match="--devices"):
+    with pytest.raises(ValueError, match="devices must be between"):
         batch.make_runner(CFG, SWEPT, devices=3)
-    with pytest.raises(ValueError, match="--chunk"):
+    with pytest.raises(ValueError, match="chunk must be"):
         batch.make_runner(CFG, SWEPT, chunk=0)
     with pytest.raises(ValueError, match="unknown parameter"):
         batch.in_axes_for(("k_z",))

@@ -19,7 +19,7 @@ def _run_main(argv, capsys):
 
 def test_simulate_writes_outputs(tmp_path, capsys):
     out = tmp_path / "run"
-    code, _, err = _run_main(["simulate", "--T", "1", "--set", "k_c=6", "--out", str(out)], capsys)
+    code, _, err = _run_main(["simulate", "--T", "1", "--set", "k_c=6", "--set", "t_s=0.5", "--out", str(out)], capsys)
     assert code == 0, err
     m = json.loads((out / "metrics.json").read_text())
     for k in ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max", "U_A_rms", "U_B_rms", "U_C_rms",
@@ -36,7 +36,7 @@ def test_gains_file_and_set_order(tmp_path, capsys):
     g = tmp_path / "g.json"
     g.write_text(json.dumps({"controller": "arc", "params": {"k_a": 3.0, "k_b": 0.2}}))
     out = tmp_path / "o"
-    code, _, err = _run_main(["simulate", "--T", "0.5", "--gains", str(g), "--set", "k_b=0.3", "--out", str(out)], capsys)
+    code, _, err = _run_main(["simulate", "--T", "0.5", "--gains", str(g), "--set", "k_b=0.3", "--set", "t_s=0.2", "--out", str(out)], capsys)
     assert code == 0, err
     p = json.loads((out / "metrics.json").read_text())["config"]["params"]
     assert p["k_a"] == 3.0 and p["k_b"] == 0.3
@@ -65,6 +65,8 @@ BAD = [
     (["--T", "0"], "T must be"),
     (["--T", "nan"], "T must be"),
     (["--T", "0.01", "--dt", "0.01"], "dt must be smaller than T"),
+    (["--set", "t_s=0.2"], "t_s must be smaller than T"),
+    (["--set", "t_s=5"], "t_s must be smaller than T"),
 ]
 
 
@@ -72,7 +74,7 @@ BAD = [
 def test_bad_input_one_line_exit_2(tmp_path, capsys, extra, msg):
     out = tmp_path / "never"
     try:
-        code, _, err = _run_main(["simulate", "--T", "0.2"] + extra + ["--out", str(out)], capsys)
+        code, _, err = _run_main(["simulate", "--T", "0.2", "--set", "t_s=0.1"] + extra + ["--out", str(out)], capsys)
     except SystemExit as exc:  # argparse's own errors
         code, err = exc.code, capsys.readouterr().err
     assert code == 2
@@ -95,15 +97,39 @@ def test_bad_files(tmp_path, capsys):
     cases.append((["--gains", str(wrong)], "unknown parameter"))
     pid = tmp_path / "pid.json"
     pid.write_text(json.dumps({"controller": "pid", "params": {"Kp": 1.0}}))
-    cases.append((["--gains", str(pid)], "is for controller 'pid'"))
+    cases.append((["--gains", str(pid), "--controller", "arc"], "is for controller 'pid'"))
     for extra, msg in cases:
-        code, _, err = _run_main(["simulate", "--T", "0.2"] + extra + ["--out", str(out)], capsys)
+        code, _, err = _run_main(["simulate", "--T", "0.2", "--set", "t_s=0.1"] + extra + ["--out", str(out)], capsys)
         assert code == 2 and msg in err and len(err.strip().splitlines()) == 1, err
         assert not out.exists()
     blocker = tmp_path / "file.txt"
     blocker.write_text("x")
-    code, _, err = _run_main(["simulate", "--T", "0.2", "--out", str(blocker / "sub")], capsys)
+    code, _, err = _run_main(["simulate", "--T", "0.2", "--set", "t_s=0.1", "--out", str(blocker / "sub")], capsys)
     assert code == 2 and "not a writable folder" in err and len(err.strip().splitlines()) == 1
+
+
+def test_gains_file_names_its_controller(tmp_path, capsys):
+    """A PID gains file runs the PID without --controller (the file says which controller)."""
+    g = tmp_path / "pid.json"
+    g.write_text(json.dumps({"controller": "pid", "params": {"Kp": 100.0}}))
+    out = tmp_path / "o"
+    code, _, err = _run_main(["simulate", "--T", "0.5", "--set", "t_s=0.2", "--gains", str(g), "--out", str(out)], capsys)
+    assert code == 0, err
+    cfg = json.loads((out / "metrics.json").read_text())["config"]
+    assert cfg["controller"] == "pid" and cfg["params"]["Kp"] == 100.0
+
+
+def test_unused_parameter_is_one_warning_after_validation(tmp_path, capsys):
+    out = tmp_path / "o"
+    code, _, err = _run_main(["simulate", "--T", "0.5", "--set", "t_s=0.2", "--controller", "pid",
+                              "--set", "k_c=3", "--out", str(out)], capsys)
+    assert code == 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "warning" in lines[0] and "k_c" in lines[0] and "pid" in lines[0], err
+    # an invalid value is the one line (the error), not a warning followed by it
+    code, _, err = _run_main(["simulate", "--T", "0.5", "--controller", "pid", "--set", "k_c=-3",
+                              "--out", str(tmp_path / "p")], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "k_c must be > 0" in err, err
 
 
 def _cli(args, tmp):
