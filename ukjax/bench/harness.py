@@ -53,7 +53,7 @@ PLANS = {
                   sizes=(1, 64, 1024), scale_T=0.5,
                   horizon_B=256, horizons=(0.25, 1.0),
                   grad_B=(1, 8), grad_T=0.5, remat=(100,),
-                  sweep_B=1024, sweep_T=1.0, rounds=1, min_time=0.2, scipy_T=0.5),
+                  sweep_B=1024, sweep_T=2.5, rounds=1, min_time=0.2, scipy_T=0.5),  # sweep_T > t_s = 2 s
 }
 
 
