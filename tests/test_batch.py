@@ -51,7 +51,7 @@ def test_output_is_sharded_over_the_batch_axis():
     x = batch._to_device(runner, VALUES[:4])
     assert len(x.sharding.device_set) == 2
     assert x.addressable_shards[0].data.shape == (2, 2)
-    out = runner.fn(x, BASE)
+    out = runner.fn(x, BASE, batch._to_device(runner, np.arange(4, dtype=np.int32)))
     assert len(out["e_rms"].sharding.device_set) == 2
 
 

@@ -71,7 +71,8 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
       wrt: swept names to differentiate with respect to: adds 'd_<metric>_d_<param>' for every
         float metric, by forward mode (jax.jacfwd, one tangent per parameter).
     Returns:
-      f(values (B, len(swept)), base Params of 0-d arrays) -> dict of (B,) arrays: every metric
+      f(values (B, len(swept)), base Params of 0-d arrays, index (B,) int32 global row indices,
+      which key each rollout's measurement noise) -> dict of (B,) arrays: every metric
       of ``sim.rollout``, the objective J computed from them (objective.py), and the derivatives.
     """
     swept, wrt = tuple(swept), tuple(wrt)
@@ -81,14 +82,14 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
     col = {name: i for i, name in enumerate(swept)}
     d_col = np.array([col[n] for n in wrt], dtype=np.int32)
 
-    def one(x, base):
+    def one(x, base, index):
         p = Params(*(x[col[f]] if f in col else getattr(base, f) for f in PARAM_NAMES))
-        metrics, _ = rollout(cfg, p)
+        metrics, _ = rollout(cfg, p, index)
         return dict(metrics, objective=objective(metrics))
 
-    def one_with_sens(x, base):
+    def one_with_sens(x, base, index):
         def g(xd):
-            m = one(x.at[d_col].set(xd), base)
+            m = one(x.at[d_col].set(xd), base, index)
             return _float_metrics(m), m
         jac, metrics = jax.jacfwd(g, has_aux=True)(x[d_col])
         out = dict(metrics)
@@ -97,7 +98,7 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
                 out[sens_name(k, name)] = d[j]
         return out
 
-    return jax.vmap(one_with_sens if wrt else one, in_axes=(0, None))
+    return jax.vmap(one_with_sens if wrt else one, in_axes=(0, None, 0))
 
 
 class Batch(NamedTuple):
@@ -140,13 +141,15 @@ def make_runner(cfg: Config, swept: Sequence[str], chunk: Optional[int] = None,
 def _runner(cfg, swept, chunk, mesh, wrt, dtype):
     rows = chunk * mesh.size
     fn = jax.jit(batched_fn(cfg, swept, wrt),
-                 in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec())),
+                 in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec()),
+                               NamedSharding(mesh, PartitionSpec("batch"))),
                  out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
     return Runner(fn, mesh, rows, swept, np.dtype(dtype))
 
 
 def _to_device(runner: Runner, values: np.ndarray):
-    sharding = NamedSharding(runner.mesh, PartitionSpec("batch", None))
+    spec = PartitionSpec("batch", None) if values.ndim == 2 else PartitionSpec("batch")
+    sharding = NamedSharding(runner.mesh, spec)
     return jax.make_array_from_callback(values.shape, sharding, lambda index: values[index])
 
 
@@ -157,12 +160,13 @@ def _to_host(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def run_chunk(runner: Runner, values: np.ndarray, base: Params) -> dict:
+def run_chunk(runner: Runner, values: np.ndarray, base: Params, start: int = 0) -> dict:
     """Run up to ``runner.rows`` rollouts; rows beyond len(values) are padding, dropped here.
 
     Args:
       values: (n, len(swept)) parameter values, n <= runner.rows.
       base: Params of floats for the fields that are not swept.
+      start: global index of the first row (keys the rows' measurement noise).
     Returns:
       {name: (n,) NumPy array}.
     """
@@ -173,7 +177,8 @@ def run_chunk(runner: Runner, values: np.ndarray, base: Params) -> dict:
     if n < runner.rows:  # pad with copies of the last row: valid values, same compiled shape
         values = np.concatenate([values, np.repeat(values[-1:], runner.rows - n, axis=0)])
     base = Params(*(np.asarray(v, dtype=runner.dtype) for v in base))
-    out = runner.fn(_to_device(runner, values), base)
+    index = (start + np.arange(runner.rows)).astype(np.int32)
+    out = runner.fn(_to_device(runner, values), base, _to_device(runner, index))
     return {k: _to_host(v)[:n] for k, v in out.items()}
 
 
@@ -204,7 +209,7 @@ def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray],
     todo = [i for i in range(n_chunks) if not skip(i)]
     for i in todo:
         start, stop = i * step, min(n, (i + 1) * step)
-        yield Batch(i, start, stop, run_chunk(runner, rows(start, stop), base))
+        yield Batch(i, start, stop, run_chunk(runner, rows(start, stop), base, start))
 
 
 def run_all(cfg: Config, base: Params, values: dict, **kw) -> dict:

@@ -34,6 +34,7 @@ class Observer(NamedTuple):
     init: Callable
     update: Callable
     finalize: Callable
+    sample: Optional[Callable] = None  # sample(acc, j, t_j, U, U_cmd): one hold of sampled control
 
 
 class Carry(NamedTuple):
@@ -132,3 +133,95 @@ def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
         recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, snap(carry))
     code = jnp.where(carry.bad, RESULTS.diverged, RESULTS.successful).astype(jnp.int32)
     return observer.finalize(acc, n, h), code, recs
+
+
+class SampledCarry(NamedTuple):
+    k: jax.Array          # grid index
+    x: object             # the plant state pytree
+    cs: object            # the controller state (stepped at samples only)
+    hist: tuple           # the plant states at the last `delay` samples, oldest first
+    acc: object
+    bad: jax.Array
+    comp: Optional[tuple] = None
+
+
+def solve_sampled(control_at_sample, hold_field, grid_point, x0, cs0, n_samples: int, n_sub: int,
+                  h: float, observer: Observer, *, delay: int = 0, max_state: float,
+                  record: Optional[Callable] = None, record_every: int = 0, remat_every: int = 0,
+                  compensate: Optional[str] = None):
+    """Sampled-data control: at t_j = j n_sub h the controller acts (a discrete map), then the
+    plant is integrated by RK4 over n_sub steps with what it decided held.
+
+    Args:
+      control_at_sample: (j, t_j, x_meas, cs) -> (held, obs, cs_next); x_meas is the plant state
+        at t_{max(0, j - delay)} (the initial state while j < delay); obs goes to observer.sample.
+      hold_field: held -> field(t, x, with_out) of the plant alone.
+      grid_point: (t, x, cs) -> what observer.update sees on the dt grid.
+      x0, cs0: initial plant and controller states. n_samples, n_sub, h: the grids.
+      delay: measurement delay in samples. record: (t, x, cs, held) -> snapshot at every
+        ``record_every``-th sample and at t_N. remat_every: checkpoint each block of about
+        that many steps (whole samples) for reverse mode.
+    Returns:
+      (observer.finalize(acc, n, h), result code, records or None), n = n_samples n_sub.
+    """
+    dtype = jax.tree.leaves(x0)[0].dtype
+    comp0 = tuple(jnp.zeros_like(a) for a in getattr(x0, compensate)) if compensate else None
+
+    def sample(c: SampledCarry, j):
+        t_j = c.k.astype(dtype) * h
+        x_meas = c.hist[0] if delay else c.x
+        held, obs, cs_next = control_at_sample(j, t_j, x_meas, c.cs)
+        acc = observer.sample(c.acc, j, t_j, *obs)
+        field = hold_field(held)
+
+        def step(cc, _):
+            k, x, acc, bad, comp = cc
+            t = k.astype(dtype) * h
+            x_new, _, comp = rk4_step(field, t, x, h, compensate, comp)
+            acc = observer.update(acc, k, t, x, grid_point(t, x, c.cs), False)
+            bad = bad | _is_bad(x_new, max_state)
+            x_new = jax.tree.map(lambda a, b: jnp.where(bad, a, b), x, x_new)
+            return (k + 1, x_new, acc, bad, comp), None
+
+        (k, x, acc, bad, comp), _ = lax.scan(step, (c.k, c.x, acc, c.bad, c.comp), None, length=n_sub)
+        bad = bad | _is_bad(cs_next, max_state)
+        cs_next = jax.tree.map(lambda a, b: jnp.where(bad, a, b), c.cs, cs_next)
+        hist = (c.hist[1:] + (c.x,)) if delay else ()
+        rec = record(t_j, c.x, c.cs, held) if record_every else None
+        return SampledCarry(k, x, cs_next, hist, acc, bad, comp), rec
+
+    carry = SampledCarry(jnp.zeros((), jnp.int32), x0, cs0, (x0,) * delay, observer.init(),
+                         jnp.zeros((), bool), comp0)
+    every = max(1, int(round(record_every / n_sub))) if record_every else 0
+    block = every or (max(1, remat_every // n_sub) if remat_every else 0)
+    js = jnp.arange(n_samples, dtype=jnp.int32)
+    recs = None
+    if not block or block >= n_samples:
+        body = jax.checkpoint(sample) if remat_every else sample
+        carry, recs = lax.scan(body, carry, js)
+        if record_every:
+            recs = jax.tree.map(lambda a: a[::every], recs) if every > 1 else recs
+    else:
+        nb, rem = divmod(n_samples, block)
+
+        def block_fn(c, jb):
+            c, r = lax.scan(sample, c, jb)
+            return c, (jax.tree.map(lambda a: a[0], r) if record_every else None)
+
+        if remat_every:
+            block_fn = jax.checkpoint(block_fn)
+        carry, recs = lax.scan(block_fn, carry, js[:nb * block].reshape(nb, block))
+        if rem:
+            carry, r = lax.scan(sample, carry, js[nb * block:])
+            if record_every:
+                recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[:1]]), recs, r)
+    tN = carry.k.astype(dtype) * h
+    acc = observer.update(carry.acc, carry.k, tN, carry.x, grid_point(tN, carry.x, carry.cs), True)
+    if record_every:
+        # at t_N there is no command in the run (no hold follows): the snapshot shows the
+        # command the controller would give there
+        heldN, _, _ = control_at_sample(n_samples, tN, carry.hist[0] if delay else carry.x, carry.cs)
+        snapN = record(tN, carry.x, carry.cs, heldN)
+        recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, snapN)
+    code = jnp.where(carry.bad, RESULTS.diverged, RESULTS.successful).astype(jnp.int32)
+    return observer.finalize(acc, n_samples * n_sub, h), code, recs

@@ -5,15 +5,20 @@
     force = actuator(p, tau, meas)                    unlimited: T1_true J^T (T1 J^T)^-1 tau = (1 + dT1) tau
     q_ddot = plant(p, t, q_dot, force)                eqs. (5)-(7) with the true m(t), T2, f_ext
 
-The controller is evaluated inside the ODE right-hand side (continuous-time control, as a
-solve_ivp reference does). The wheel voltages U = (T1 J^T)^-1 tau are formed only at grid
-points, for the metrics and records (``with_out``).
+By default the controller is evaluated inside the ODE right-hand side (continuous-time control,
+as a solve_ivp reference does) and the wheel voltages U = (T1 J^T)^-1 tau are formed only at
+grid points, for the metrics and records (``with_out``). With a voltage limit the actuator stage
+clips the commanded voltages (actuator.py). Sampled-data control (``sampled_stages``) calls the
+controller every Tc on a (delayed, noisy) measurement and holds the voltages in between.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
-from . import control, robot
+import jax
+import jax.numpy as jnp
+
+from . import actuator, control, robot
 from .metrics import GridPoint
 
 
@@ -41,16 +46,85 @@ def initial_state(ctrl: control.Controller, p) -> LoopState:
     return LoopState((p.x0, p.y0, p.theta0), (p.vx0, p.vy0, p.omega0), ctrl.init(p))
 
 
-def vector_field(con, ctrl: control.Controller, p):
-    """The closed-loop field (t, y, with_out) -> (dy, GridPoint or None) for the integrator."""
+def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none"):
+    """The closed-loop field (t, y, with_out) -> (dy, GridPoint or None) for the integrator.
+
+    saturation: None for the ideal actuator (no limit: F = (1 + dT1) tau exactly, U formed only
+    at grid points), else 'hard' or 'smooth': the actuator stage with the limit p.U_max.
+    anti_windup: 'freeze' stops the controller's state while a wheel saturates.
+    """
     def field(t, y: LoopState, with_out: bool):
         meas = sensor(p, y)
         tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
-        force = robot.ideal_motor_force(p, tau)
+        if saturation is None:
+            force = robot.ideal_motor_force(p, tau)
+        else:
+            U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1)
+            U = actuator.saturate(U_cmd, p.U_max, saturation)
+            force = robot.motor_force(p, y.q[2], U)
+            if anti_windup == "freeze":
+                ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
         q_ddot = robot.plant_acceleration(p, t, y.q_dot, force)
         dy = LoopState(y.q_dot, q_ddot, ctrl_dot)
         if not with_out:
             return dy, None
-        U = robot.voltages(tau, meas.q[2], p.L, p.T1)
-        return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl))
+        if saturation is None:
+            U, U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1), None
+        return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)
     return field
+
+
+def _freeze(ctrl_dot, sat):
+    return jax.tree.map(lambda d: jnp.where(sat, jnp.zeros_like(d), d), ctrl_dot)
+
+
+def noisy(p, meas: control.Measurement, key) -> control.Measurement:
+    """The measurement plus Gaussian noise: std noise_q on (X, Y, theta), noise_v on the velocities."""
+    n = jax.random.normal(key, (6,), dtype=jnp.result_type(meas.q[0]))
+    return control.Measurement(tuple(x + p.noise_q * n[i] for i, x in enumerate(meas.q)),
+                               tuple(v + p.noise_v * n[3 + i] for i, v in enumerate(meas.q_dot)))
+
+
+def noise_key(p, index):
+    """The noise key of a rollout: fold_in(PRNGKey(noise_seed), global rollout index)."""
+    seed = jnp.asarray(p.noise_seed).astype(jnp.uint32)
+    return jax.random.fold_in(jax.random.PRNGKey(seed), jnp.asarray(index).astype(jnp.uint32))
+
+
+def sampled_stages(con, ctrl: control.Controller, p, Tc: float, saturation: str, anti_windup: str,
+                   noise: bool, index=0):
+    """The stages of sampled-data control, for integrate.solve_sampled.
+
+    Returns (control_at_sample, hold_field, grid_point):
+      control_at_sample(j, t_j, meas_state, cs) -> (U, (U, U_cmd), cs_next): the controller reads the
+        (delayed) true state plus noise, computes tau with the path at t_j and its state before
+        this sample's update, U_cmd = (T1 J(theta_meas)^T)^-1 tau, U = sat(U_cmd); its state is
+        stepped by forward Euler, cs + Tc cs_dot (frozen while a wheel saturates, if asked).
+      hold_field(U)(t, x, with_out): the plant with the voltages U held (the force turns with
+        the true theta(t)); x = LoopState(q, q_dot, ()).
+      grid_point(t, x, cs): what the metrics see on the dt grid.
+    """
+    key = noise_key(p, index) if noise else None
+
+    def control_at_sample(j, t_j, x, cs):
+        meas = sensor(p, x)
+        if noise:
+            meas = noisy(p, meas, jax.random.fold_in(key, j))
+        tau, cs_dot = ctrl.apply(p, cs, t_j, meas)
+        U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1)
+        U = actuator.saturate(U_cmd, p.U_max, saturation)
+        if anti_windup == "freeze":
+            cs_dot = _freeze(cs_dot, actuator.saturated(U_cmd, p.U_max))
+        cs_next = jax.tree.map(lambda c, d: c + Tc * d, cs, cs_dot)
+        return U, (U, U_cmd), cs_next
+
+    def hold_field(U):
+        def field(t, x: LoopState, with_out: bool):
+            force = robot.motor_force(p, x.q[2], U)
+            return LoopState(x.q_dot, robot.plant_acceleration(p, t, x.q_dot, force), ()), None
+        return field
+
+    def grid_point(t, x, cs):
+        return GridPoint(tracking_error(con, p, t, x.q), None, ctrl.adaptive(p, cs))
+
+    return control_at_sample, hold_field, grid_point

@@ -5,39 +5,58 @@ Trapezoidal rule on the step grid with t = 0 included (NOTES.md):
   U_i_rms = sqrt(int U_i^2 dt / T); e_max = max ||e|| and
   e_ss_rms = sqrt(int_{t_s}^T ||e||^2 dt / (T - t_s)) over t >= t_s; U_peak = max |U_i| over the
   grid and the wheels (RMS hides start-up spikes); alpha_max = max alpha_tilde.
+With an actuator limit (issue 10) the voltage metrics are those of the applied voltages, and
+U_cmd_peak (largest commanded |U|), sat_frac (fraction of grid points, or of control periods
+when sampled, with a saturated wheel), U_excess2 (mean of sum_i relu(|U_cmd,i| - U_max)^2, the
+tuning penalty) and chattering (see CHATTER_FLIPS) say what the limit did; U_peak_ss is the
+applied peak over t >= t_s. In sampled mode the voltage metrics are exact for the holds:
+U_i_rms = sqrt(sum_k U_i,k^2 Tc / T), no command at t = T.
 The objective J is computed from these outside the rollout (objective.py).
 """
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
+from . import actuator
 from .integrate import Observer
 from .numerics import safe_div, safe_hypot, safe_sqrt
 
 METRIC_NAMES = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max",
-                "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "alpha_max", "diverged")
+                "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "alpha_max",
+                "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2", "chattering", "diverged")
+#: Boolean metrics (the rest are floats).
+FLAG_METRICS = ("chattering", "diverged")
+
+#: A continuous run is flagged ``chattering`` when, at least this many times, a wheel's command
+#: moves by U_max or more between two consecutive grid points with one of them beyond the limit:
+#: the applied voltage then switches across its range faster than dt, and grid-sampled voltage
+#: figures depend on the integrator (the state does not).
+CHATTER_FLIPS = 3
 
 
 class GridPoint(NamedTuple):
     """What the metrics see at a grid point: the tracking error, the wheel voltages, alpha_tilde."""
     e: tuple        # (e_x, e_y) [m]
-    U: tuple        # (U_A, U_B, U_C) [V]
+    U: Optional[tuple]      # applied (U_A, U_B, U_C) [V]; None in sampled mode (the holds count)
     alpha: tuple    # alpha_tilde components [-]
+    U_cmd: Optional[tuple] = None  # commanded voltages, when the actuator has a limit
 
 
 class Acc(NamedTuple):
     """Metric accumulators (trapezoidal sums and running maxima)."""
     ex2: jax.Array      # integral of e_x^2
     ey2: jax.Array      # integral of e_y^2
-    u2: tuple           # integrals of U_A^2, U_B^2, U_C^2
+    u2: tuple           # integrals of U_A^2, U_B^2, U_C^2 (applied)
     ess2: jax.Array     # integral of ||e||^2 over t >= t_s
     e_max: jax.Array    # max ||e|| over t >= t_s
     alpha_max: jax.Array
-    u_peak: jax.Array
+    u_peak: jax.Array   # max |U_i| (applied)
+    u_peak_ss: jax.Array  # the same over t >= t_s
+    lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2, flips, last signs)
 
 
 def settle_index(t_s, h):
@@ -45,16 +64,43 @@ def settle_index(t_s, h):
     return jnp.ceil(t_s / h - 1e-6)
 
 
-def table2(p, h: float) -> Observer:
-    """The Table-2 observer for parameters p (t_s, alpha0) and step h [s].
+def _max_abs(U):
+    return functools.reduce(jnp.maximum, [jnp.abs(u) for u in U])
 
-    update(acc, k, t, y, g: GridPoint, last) adds grid point k; finalize(acc, n, h) -> metrics
-    dict (METRIC_NAMES but 'diverged', which the rollout adds from its result code).
+
+def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> Observer:
+    """The Table-2 observer for parameters p (t_s, alpha0, U_max) and step h [s].
+
+    Args:
+      limited: the actuator has a limit (commanded voltages are observed too).
+      control_period: Tc > 0 in sampled mode: the voltage metrics are then exact for the held
+        values (``sample`` is called once per hold, weight Tc); the error metrics stay on the
+        dt grid.
+    update(acc, k, t, y, g: GridPoint, last) adds grid point k; sample(acc, j, t_j, U, U_cmd)
+    adds hold j; finalize(acc, n, h) -> metrics dict (METRIC_NAMES but 'diverged', which the
+    rollout adds from its result code).
     """
     zero = jnp.zeros_like(p.x0)
+    sampled = control_period > 0
 
     def init():
-        return Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero)
+        lim = (zero, zero, zero, zero, (zero, zero, zero)) if limited else None
+        return Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero, lim)
+
+    def _voltages(acc, w, in_ss, U, U_cmd, continuous, first=False):
+        u2 = tuple(s + w * u * u for s, u in zip(acc.u2, U))
+        peak = _max_abs(U)
+        acc = acc._replace(u2=u2, u_peak=jnp.maximum(acc.u_peak, peak),
+                           u_peak_ss=jnp.where(in_ss, jnp.maximum(acc.u_peak_ss, peak), acc.u_peak_ss))
+        if not limited:
+            return acc
+        cmd_peak, n_sat, ex2, flips, last = acc.lim
+        if continuous:  # a swing of at least U_max in one step with a saturated end (see CHATTER_FLIPS)
+            flips = flips + sum(((jnp.abs(u - l) >= p.U_max) & (jnp.maximum(jnp.abs(u), jnp.abs(l)) > p.U_max)
+                                 & ~first).astype(zero.dtype) for u, l in zip(U_cmd, last))
+        lim = (jnp.maximum(cmd_peak, _max_abs(U_cmd)), n_sat + (_max_abs(U_cmd) > p.U_max).astype(zero.dtype),
+               ex2 + w * actuator.excess2(U_cmd, p.U_max), flips, tuple(U_cmd))
+        return acc._replace(lim=lim)
 
     def update(acc: Acc, k, t, y, g: GridPoint, last):
         ex, ey = g.e
@@ -64,26 +110,39 @@ def table2(p, h: float) -> Observer:
         w = jnp.where((k == 0) | last, 0.5 * h, h)
         in_ss = kf >= ks
         w_ss = jnp.where(in_ss, jnp.where((kf == ks) | last, 0.5 * h, h), 0.0)
-        return Acc(
+        acc = acc._replace(
             ex2=acc.ex2 + w * ex * ex,
             ey2=acc.ey2 + w * ey * ey,
-            u2=tuple(s + w * u * u for s, u in zip(acc.u2, g.U)),
             ess2=acc.ess2 + w_ss * en * en,
             e_max=jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
             alpha_max=jnp.maximum(acc.alpha_max, functools.reduce(jnp.maximum, g.alpha)),
-            u_peak=jnp.maximum(acc.u_peak, functools.reduce(jnp.maximum, [jnp.abs(u) for u in g.U])),
         )
+        if g.U is not None:
+            acc = _voltages(acc, w, in_ss, g.U, g.U_cmd if limited else None, True, k == 0)
+        return acc
+
+    def sample(acc: Acc, j, t_j, U, U_cmd):
+        in_ss = t_j >= p.t_s - 1e-6 * h
+        return _voltages(acc, control_period, in_ss, U, U_cmd if limited else None, False)
 
     def finalize(acc: Acc, n: int, h: float) -> dict:
         T = n * h
         t_ss = (n - settle_index(p.t_s, h)) * h
         ex, ey = safe_sqrt(acc.ex2 / T), safe_sqrt(acc.ey2 / T)
         u = [safe_sqrt(a / T) for a in acc.u2]
-        return {
+        out = {
             "e_x_rms": ex, "e_y_rms": ey, "e_rms": safe_sqrt(ex ** 2 + ey ** 2),
             "e_ss_rms": safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": acc.e_max,
             "U_A_rms": u[0], "U_B_rms": u[1], "U_C_rms": u[2], "U_peak": acc.u_peak,
-            "alpha_max": acc.alpha_max,
+            "alpha_max": acc.alpha_max, "U_peak_ss": acc.u_peak_ss,
         }
+        if limited:
+            cmd_peak, n_sat, ex2, flips, _ = acc.lim
+            n_obs = round(T / control_period) if sampled else n + 1
+            out.update(U_cmd_peak=cmd_peak, sat_frac=n_sat / n_obs, U_excess2=ex2 / T,
+                       chattering=flips >= CHATTER_FLIPS)
+        else:
+            out.update(U_cmd_peak=acc.u_peak, sat_frac=zero, U_excess2=zero, chattering=jnp.zeros((), bool))
+        return out
 
-    return Observer(init, update, finalize)
+    return Observer(init, update, finalize, sample)

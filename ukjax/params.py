@@ -37,6 +37,11 @@ class Params(NamedTuple):
     Kp: float = 121.6      # [1/s^2]
     Ki: float = 785.8      # [1/s^3]
     Kd: float = 24.32      # [1/s]
+    # --- hardware (issue 10): actuator limit and sensor noise ---
+    U_max: float = math.inf  # per-wheel voltage limit [V]; inf: no limit (JSON: null)
+    noise_q: float = 0.0   # std of the measured X, Y [m] and theta [rad] noise (sampled control only)
+    noise_v: float = 0.0   # std of the measured velocity noise [m/s, rad/s] (sampled control only)
+    noise_seed: float = 0.0  # integer seed of the measurement noise (a sweep axis like any other)
     # --- metrics ---
     t_s: float = 2.0       # settling time after which e_max and e_ss_rms are taken [s]
     # --- initial state (defaults depend on the trajectory, see initial_state_defaults) ---
@@ -69,7 +74,11 @@ DEFAULT_DT = {"circle": 1e-3, "square": 2.5e-4, "unicycle": 1e-3}
 #: Parameters that must be strictly positive.
 POSITIVE = ("m", "I", "L", "T1", "T2", "Omega", "k_c", "eps", "k_a", "k_b")
 #: Parameters that must be non-negative.
-NON_NEGATIVE = ("lam", "alpha0", "Kp", "Ki", "Kd", "t_s")
+NON_NEGATIVE = ("lam", "alpha0", "Kp", "Ki", "Kd", "t_s", "noise_q", "noise_v", "noise_seed")
+#: Parameters that may be +inf (meaning "no limit").
+MAY_BE_INF = ("U_max",)
+#: Hardware parameters: read by every controller's loop, not by one controller's law.
+HARDWARE = ("U_max", "noise_q", "noise_v", "noise_seed")
 
 ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "lam", "alpha0")
 PID_GAINS = ("Kp", "Ki", "Kd")
@@ -132,7 +141,8 @@ def default_params(trajectory="circle", **overrides) -> Params:
 def validate(p: Params) -> None:
     """Raise ValueError naming the first invalid field of a Params of Python floats."""
     for name, v in p._asdict().items():
-        if not math.isfinite(float(v)):
+        v = float(v)
+        if not (math.isfinite(v) or (name in MAY_BE_INF and v == math.inf)):
             raise ValueError(f"parameter {name} must be finite, got {v}")
     for name in POSITIVE:
         if not getattr(p, name) > 0:
@@ -140,6 +150,10 @@ def validate(p: Params) -> None:
     for name in NON_NEGATIVE:
         if getattr(p, name) < 0:
             raise ValueError(f"parameter {name} must be >= 0, got {getattr(p, name)}")
+    if not p.U_max > 0:
+        raise ValueError(f"parameter U_max must be > 0 (inf: no limit), got {p.U_max}")
+    if float(p.noise_seed) != int(p.noise_seed) or p.noise_seed >= 2 ** 32:
+        raise ValueError(f"parameter noise_seed must be an integer in [0, 2^32), got {p.noise_seed}")
     if not abs(p.dm) < p.m:
         raise ValueError(f"|dm| must be < m so the true mass stays positive, got dm={p.dm}, m={p.m}")
     if not (p.dT1 > -1 and p.dT2 > -1):
@@ -187,5 +201,8 @@ def gains_from_mapping(data, source: str = "gains") -> tuple:
     for k, v in values.items():
         if k not in PARAM_NAMES:
             raise ValueError(f"{source}: unknown parameter {k!r}")
+        if v is None and k in MAY_BE_INF:  # JSON has no inf: null is "no limit"
+            out[k] = math.inf
+            continue
         out[k] = _number(v, f"{source}: {k}")
     return controller, out

@@ -24,6 +24,8 @@ from .params import Params, default_dt, default_params
 
 CONTROLLERS = ("arc", "pid")
 GAMMAS = ("eq51", "eq50")
+SATURATIONS = ("hard", "smooth")
+ANTI_WINDUP = ("none", "freeze")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +44,14 @@ class Config:
       remat_every: checkpoint (jax.checkpoint) chunks of this many steps for reverse mode.
       max_state: a rollout whose |q|, |q_dot| or alpha exceeds this (or is not finite) is
         flagged ``diverged`` and frozen, so its metrics stay finite.
+      control_period: Tc [s] of sampled-data control (zero-order hold of the voltages); 0 is
+        continuous control inside the ODE. Tc must be a whole multiple of ``step`` and T of Tc.
+      delay: measurement delay in whole control periods (sampled control only).
+      saturation: 'hard' (clip) or 'smooth' (a differentiable soft clip, actuator.SMOOTH_WIDTH).
+      anti_windup: 'none', or 'freeze' (no adaptation / integration while a wheel saturates).
+      voltage_limit: compile the actuator's limit U_max in (``with_hardware`` sets it when a
+        run has a finite U_max; sampled control always has the actuator stage).
+      sensor_noise: compile the measurement noise in (sampled control only; ``with_hardware``).
     """
     trajectory: Union[str, traj.Constraint] = "circle"
     controller: str = "arc"
@@ -51,6 +61,12 @@ class Config:
     record_every: int = 0
     remat_every: int = 0
     max_state: float = 1e6
+    control_period: float = 0.0
+    delay: int = 0
+    saturation: str = "hard"
+    anti_windup: str = "none"
+    voltage_limit: bool = False
+    sensor_noise: bool = False
 
     def __post_init__(self):
         con = traj.get(self.trajectory)
@@ -73,6 +89,43 @@ class Config:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
         if self.controller == "pid" and con.path is None:
             raise ValueError("the PID baseline needs a trajectory with a desired path")
+        if self.saturation not in SATURATIONS:
+            raise ValueError(f"unknown saturation {self.saturation!r}; known: {', '.join(SATURATIONS)}")
+        if self.anti_windup not in ANTI_WINDUP:
+            raise ValueError(f"unknown anti_windup {self.anti_windup!r}; known: {', '.join(ANTI_WINDUP)}")
+        Tc = self.control_period
+        if isinstance(Tc, bool) or not isinstance(Tc, (int, float)) or not math.isfinite(Tc) or Tc < 0:
+            raise ValueError(f"control_period must be a finite number >= 0, got {Tc!r}")
+        if Tc > 0:
+            sub, n = Tc / self.step, self.T / Tc
+            if abs(sub - round(sub)) > 1e-9 * max(1.0, sub) or round(sub) < 1:
+                raise ValueError(f"control_period must be a whole multiple of the step {self.step:g} s, got {Tc:g}")
+            if abs(n - round(n)) > 1e-9 * max(1.0, n):
+                raise ValueError(f"T must be a whole multiple of control_period, got T={self.T:g}, control_period={Tc:g}")
+        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
+            raise ValueError(f"delay must be an integer >= 0 (control periods), got {self.delay!r}")
+        if self.delay and not Tc:
+            raise ValueError("delay needs sampled control (control_period > 0)")
+        if self.sensor_noise and not Tc:
+            raise ValueError("measurement noise needs sampled control (control_period > 0)")
+
+    @property
+    def sampled(self) -> bool:
+        return self.control_period > 0
+
+    @property
+    def steps_per_sample(self) -> int:
+        """RK4 steps in one control period."""
+        return int(round(self.control_period / self.step))
+
+    @property
+    def n_samples(self) -> int:
+        return self.n_steps // self.steps_per_sample
+
+    @property
+    def actuated(self) -> bool:
+        """Whether the actuator stage (voltages, limit, hold) is compiled in."""
+        return self.voltage_limit or self.sampled
 
     @property
     def n_steps(self) -> int:
@@ -104,6 +157,19 @@ def check_run(cfg: Config, p: Params) -> None:
     t_s = float(p.t_s)
     if not t_s < cfg.n_steps * cfg.step:
         raise ValueError(f"t_s must be smaller than T, got t_s={t_s:g}, T={cfg.n_steps * cfg.step:g}")
+    noisy = float(p.noise_q) > 0 or float(p.noise_v) > 0
+    if noisy and not cfg.sampled:
+        raise ValueError("noise_q and noise_v need sampled control (a control_period > 0)")
+
+
+def with_hardware(cfg: Config, p: Params) -> Config:
+    """cfg with the static hardware stages that the values of p need: the voltage limit when
+    U_max is finite, the measurement noise when noise_q or noise_v is > 0 (Python floats)."""
+    limit = cfg.voltage_limit or math.isfinite(float(p.U_max))
+    noise = cfg.sensor_noise or float(p.noise_q) > 0 or float(p.noise_v) > 0
+    if (limit, noise) == (cfg.voltage_limit, cfg.sensor_noise):
+        return cfg
+    return dataclasses.replace(cfg, voltage_limit=limit, sensor_noise=noise)
 
 
 class Record(NamedTuple):
@@ -117,15 +183,17 @@ class Record(NamedTuple):
     x_d: jax.Array
 
 
-def rollout(cfg: Config, p: Params):
+def rollout(cfg: Config, p: Params, index=0):
     """Simulate one closed-loop rollout and return (metrics, record).
 
     The stages (loop.py) make the vector field; RK4 (integrate.py) calls it; the Table-2
-    observer (metrics.py) sees every grid point.
+    observer (metrics.py) sees every grid point. With ``cfg.control_period`` > 0 the controller
+    acts every Tc on a (delayed, noisy) measurement and the voltages are held in between.
 
     Args:
       cfg: static Config.
       p: Params (floats or 0-d arrays; the dtype follows jax_enable_x64).
+      index: the rollout's global index (keys its measurement noise; batch.py passes the row).
     Returns:
       metrics: dict of 0-d arrays, keys METRIC_NAMES ('diverged' from the result code; the
         objective is computed from them outside the rollout: objective.objective).
@@ -136,20 +204,35 @@ def rollout(cfg: Config, p: Params):
         raise ValueError("record_every must be smaller than the number of steps")
     con = cfg.constraint
     ctrl = control.make(con, cfg.controller, cfg.gamma)
-    field = loop.vector_field(con, ctrl, p)
     y0 = loop.initial_state(ctrl, p)
-
-    def record(t, y):
-        _, g = field(t, y, True)
-        q = jnp.stack(y.q)
-        e = jnp.stack(g.e)
-        return Record(t, q, jnp.stack(y.q_dot), jnp.stack(g.alpha), jnp.stack(g.U), e, q[:2] - e)
-
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
-    metrics, code, recs = integrate.solve(
-        field, y0, cfg.n_steps, cfg.step, M.table2(p, cfg.step), max_state=cfg.max_state,
-        record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
-        compensate=compensate)
+    observer = M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period)
+    if cfg.sampled:
+        at_sample, hold_field, grid_point = loop.sampled_stages(
+            con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index)
+
+        def record(t, x, cs, U):
+            g = grid_point(t, x, cs)
+            q, e = jnp.stack(x.q), jnp.stack(g.e)
+            return Record(t, q, jnp.stack(x.q_dot), jnp.stack(g.alpha), jnp.stack(U), e, q[:2] - e)
+
+        metrics, code, recs = integrate.solve_sampled(
+            at_sample, hold_field, grid_point, y0._replace(ctrl=()), y0.ctrl, cfg.n_samples,
+            cfg.steps_per_sample, cfg.step, observer, delay=cfg.delay, max_state=cfg.max_state,
+            record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
+            compensate=compensate)
+    else:
+        field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup)
+
+        def record(t, y):
+            _, g = field(t, y, True)
+            q, e = jnp.stack(y.q), jnp.stack(g.e)
+            return Record(t, q, jnp.stack(y.q_dot), jnp.stack(g.alpha), jnp.stack(g.U), e, q[:2] - e)
+
+        metrics, code, recs = integrate.solve(
+            field, y0, cfg.n_steps, cfg.step, observer, max_state=cfg.max_state,
+            record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
+            compensate=compensate)
     metrics["diverged"] = code == integrate.RESULTS.diverged
     return metrics, recs
 
@@ -184,7 +267,8 @@ def simulate(cfg: Config = Config(), params: Optional[Params] = None, record_eve
     if params is None:
         params = default_params(cfg.trajectory)
     check_run(cfg, params)
+    cfg = with_hardware(cfg, params)
     metrics, rec = _rollout_jit(cfg, params)
-    metrics = {k: (bool(v) if k == "diverged" else float(v)) for k, v in metrics.items()}
+    metrics = {k: (bool(v) if k in M.FLAG_METRICS else float(v)) for k, v in metrics.items()}
     record = None if rec is None else {k: np.asarray(v) for k, v in rec._asdict().items()}
     return Result(metrics, record)
