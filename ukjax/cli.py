@@ -33,6 +33,18 @@ def _common(p, trajectory=True, controller=True):
     p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, slightly less accurate)")
 
 
+def _hardware(p):
+    """The hardware flags (issue 10); unset flags take the gains file's settings, else the defaults."""
+    p.add_argument("--control-period", type=float, default=None, metavar="SECONDS",
+                   help="sampled-data control every Tc seconds, voltages held in between (default 0: continuous)")
+    p.add_argument("--delay", type=int, default=None, metavar="N",
+                   help="measurement delay in whole control periods (default 0; needs --control-period)")
+    p.add_argument("--saturation", default=None, choices=("hard", "smooth"),
+                   help="voltage limit U_max (--set U_max=24): hard clip or smooth soft clip (default hard)")
+    p.add_argument("--anti-windup", default=None, choices=("none", "freeze"),
+                   help="freeze: no adaptation / PID integration while a wheel saturates (default none)")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (the usage is one `--help` away)."""
 
@@ -48,6 +60,7 @@ def build_parser():
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
     _common(p)
+    _hardware(p)
     p.add_argument("--gamma", default="eq51", help="eq51 (scalar alpha, default) or eq50 (3-vector alpha)")
     p.add_argument("--record-every", type=int, default=10, help="record every N steps for plots (default 10)")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -67,10 +80,12 @@ def build_parser():
     p.add_argument("--chunk", type=int, default=None, help="rollouts per device per chunk")
     p.add_argument("--x32", action="store_true")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
+    _hardware(p)
     p.add_argument("--no-progress", action="store_true")
 
     p = sub.add_parser("tune", help="gradient-based gain tuning with optax")
     _common(p)
+    _hardware(p)
     p.add_argument("--params", default=None, help="comma-separated parameters to tune (default: all gains but alpha0)")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--lr", type=float, default=0.05)

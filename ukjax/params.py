@@ -196,7 +196,7 @@ def gains_from_mapping(data, source: str = "gains") -> tuple:
         if not isinstance(values, dict):
             raise ValueError(f"{source}: 'params' must be an object of name: value, got {type(values).__name__}")
     else:
-        values = {k: v for k, v in data.items() if k not in ("controller", "trajectory")}
+        values = {k: v for k, v in data.items() if k not in ("controller", "trajectory", "hardware")}
     out = {}
     for k, v in values.items():
         if k not in PARAM_NAMES:

@@ -28,8 +28,7 @@ def parse_sets(items) -> dict:
     return out
 
 
-def read_gains(path: str) -> tuple:
-    """Read a gains file (JSON). Returns (controller or None, {name: float})."""
+def _read_json(path: str):
     try:
         with open(path, "rb") as f:
             raw = f.read()
@@ -44,7 +43,43 @@ def read_gains(path: str) -> tuple:
         raise ValueError(f"gains file {path!r} is not valid JSON: {err.msg} (line {err.lineno})") from None
     except ValueError as err:  # e.g. Python's limit on digits in an integer
         raise ValueError(f"gains file {path!r}: {str(err).splitlines()[0]}") from None
-    return P.gains_from_mapping(data, f"gains file {path!r}")
+    return data
+
+
+def read_gains(path: str) -> tuple:
+    """Read a gains file (JSON). Returns (controller or None, {name: float})."""
+    return P.gains_from_mapping(_read_json(path), f"gains file {path!r}")
+
+
+#: Hardware settings (static Config fields) with their defaults; a gains file may carry them
+#: under "hardware" (what it was tuned under), flags override the file.
+HARDWARE_DEFAULTS = {"control_period": 0.0, "delay": 0, "saturation": "hard", "anti_windup": "none"}
+
+
+def resolve_hardware(gains=None, **flags) -> dict:
+    """Config keywords for the hardware stages: the flag if given, else the gains file's
+    "hardware" entry, else HARDWARE_DEFAULTS. ``flags``: control_period, delay, saturation,
+    anti_windup (None when not given); unknown keys are ignored."""
+    from_file = {}
+    if gains:
+        data = _read_json(gains)
+        hw = data.get("hardware") if isinstance(data, dict) else None
+        if hw is not None:
+            if not isinstance(hw, dict):
+                raise ValueError(f"gains file {gains!r}: 'hardware' must be an object")
+            unknown = sorted(set(hw) - set(HARDWARE_DEFAULTS))
+            if unknown:
+                raise ValueError(f"gains file {gains!r}: unknown hardware setting {unknown[0]!r}")
+            from_file = hw
+    out = {}
+    for k, default in HARDWARE_DEFAULTS.items():
+        v = flags.get(k)
+        out[k] = v if v is not None else from_file.get(k, default)
+    if isinstance(out["delay"], float) and out["delay"] == int(out["delay"]):
+        out["delay"] = int(out["delay"])
+    if isinstance(out["control_period"], int) and not isinstance(out["control_period"], bool):
+        out["control_period"] = float(out["control_period"])
+    return out
 
 
 def resolve_controller(controller, gains_controller, gains_path=None) -> str:
