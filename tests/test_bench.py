@@ -140,11 +140,12 @@ def test_ukjax_worker_gets_its_device_count_and_precision():
     w = bench.Worker("ukjax-f64-2dev", {"impl": "ukjax", "x64": True, "devices": 2})
     try:
         a = w.ask({"op": "metrics", "B": 16, "T": 0.05, "base": base})
-        t = w.ask({"op": "throughput", "B": 4, "T": 0.01, "base": base, "repeats": 1, "min_time": 0})
+        t = w.ask({"op": "throughput", "B": 16, "T": 0.05, "base": base, "repeats": 1, "min_time": 0})
     finally:
         w.close()
     assert a["ok"] and t["ok"], (a, t)
-    assert t["rows"] == 4 and t["steps"] == 10  # 2 rollouts on each of 2 devices (batch.device_mesh(2) fails on 1)
+    assert t["rows"] == 16 and t["steps"] == 50  # 8 rollouts on each of 2 devices (batch.device_mesh(2) fails on 1)
+    assert t["compile_s"] == 0.0  # the same compiled runner as the metrics job
     ref = _ukjax(_params(peers.sweep_values(16)), 16, T=0.05)
     for k in FLOAT_METRICS:
         np.testing.assert_allclose(a["metrics"][k], ref[k], rtol=1e-12, err_msg=k)

@@ -14,7 +14,7 @@ run_chunk, tune.objective_fn / sample_plants / plant_axes.
 
 Jobs ({"op": ...}):
   throughput  {B, T, dt, repeats, min_time, base, chunk?}: seconds of each full pass over B rollouts
-              (ukjax: compile time separately, by lower().compile(); numba: first-call JIT).
+              (ukjax: compile time separately, first chunk call less a warm one; numba: first-call JIT).
   metrics     {B, T, dt, base, first?}: the metrics of sweep_values(B), or of its first rows
               (agreement checks).
   grad        {B, T, dt, base, remat, what, repeats, min_time}: the tuning loss over B plants
@@ -75,24 +75,25 @@ class UkjaxImpl:
         self.devices = devices
         self.runners = {}
 
-    def _runner(self, cfg, B, chunk):
-        """A compiled chunk function for B rollouts (cached per shape). Returns (runner, compile_s)."""
-        import numpy as np
-        from jax.sharding import NamedSharding, PartitionSpec
-        from ukjax import Params
+    def _runner(self, cfg, B, chunk, values, base):
+        """A compiled chunk function for B rollouts (cached per shape). Returns (runner, compile_s).
+
+        compile_s: the first run_chunk call (trace + XLA compile + one run) less a second, warm
+        call on the same chunk, so it takes nothing but batch's public make_runner / run_chunk.
+        """
         ndev = self.devices
         chunk = int(chunk or min(self.batch.DEFAULT_CHUNK, math.ceil(B / ndev)))
         key = (cfg, chunk)
         if key in self.runners:
             return self.runners[key], 0.0
         swept = ("k_a", "k_b", "k_c", "eps")
-        t0 = time.perf_counter()
         r = self.batch.make_runner(cfg, swept, chunk=chunk, devices=ndev)
-        vals = self.jax.ShapeDtypeStruct((r.rows, len(swept)), r.dtype,
-                                         sharding=NamedSharding(r.mesh, PartitionSpec("batch", None)))
-        base = Params(*(np.asarray(1.0, r.dtype) for _ in Params._fields))
-        r.fn.lower(vals, base).compile()
-        return self.runners.setdefault(key, r), time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.batch.run_chunk(r, values[:r.rows], base)
+        t1 = time.perf_counter()
+        self.batch.run_chunk(r, values[:r.rows], base)
+        t2 = time.perf_counter()
+        return self.runners.setdefault(key, r), max(0.0, (t1 - t0) - (t2 - t1))
 
     def _run(self, r, values, base):
         """All B rollouts, chunk by chunk, results back on the host (what a sweep does)."""
@@ -110,7 +111,7 @@ class UkjaxImpl:
         vals = peers.sweep_values(B)
         values = np.stack([vals[k] for k in ("k_a", "k_b", "k_c", "eps")], axis=1)
         base = Params(**{k: float(v) for k, v in job["base"].items() if k in Params._fields})
-        r, compile_s = self._runner(cfg, B, job.get("chunk"))
+        r, compile_s = self._runner(cfg, B, job.get("chunk"), values, base)
         return cfg, values.astype(r.dtype), base, r, compile_s
 
     def throughput(self, job):
