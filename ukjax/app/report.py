@@ -35,7 +35,15 @@ def config_dict(cfg: Config, p: Params) -> dict:
     return {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.n_steps * cfg.step,
             "dt": cfg.step, "n_steps": cfg.n_steps, "integrator": "RK4 (fixed step)",
             "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
+            "hardware": hardware_dict(cfg),
             "params": {k: float(v) for k, v in p._asdict().items()}}
+
+
+def hardware_dict(cfg: Config) -> dict:
+    """The hardware settings of a run (issue 10), in a gains file's "hardware" form (the limit
+    U_max and the noise are parameters: they are under "params")."""
+    return {"control_period": float(cfg.control_period), "delay": int(cfg.delay),
+            "saturation": cfg.saturation, "anti_windup": cfg.anti_windup}
 
 
 def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None):
@@ -86,20 +94,24 @@ def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = No
 
 
 def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
-                     dt=None, x32=False, gamma="eq51", record_every=10):
+                     dt=None, x32=False, gamma="eq51", record_every=10, control_period=None,
+                     delay=None, saturation=None, anti_windup=None):
     """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
 
     Args (the parsed flags): out folder; trajectory; controller (None: the gains file's, else
       arc); gains file; set ("NAME=VALUE" items); T, dt [s] (dt None: the trajectory's default);
-      x32 (JAX is configured by cli.py before this runs); gamma; record_every.
+      x32 (JAX is configured by cli.py before this runs); gamma; record_every;
+      control_period [s], delay [periods], saturation, anti_windup (None: the gains file's
+      "hardware" setting, else the default; common.resolve_hardware).
     Raises: ValueError / OSError with a one-line message, before anything is written.
     """
     # Config first (as before): bad names and numbers of the run are reported before the gains
     cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
                  T=T, dt=dt, record_every=max(0, record_every))
     ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set)
-    if ctrl != cfg.controller:
-        cfg = dataclasses.replace(cfg, controller=ctrl)
+    hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
+                                 saturation=saturation, anti_windup=anti_windup)
+    cfg = dataclasses.replace(cfg, controller=ctrl, **hw)
     check_run(cfg, p)
     files.check_writable(out)
     metrics = run_simulate(cfg, p, out)
