@@ -27,6 +27,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .params import PARAM_NAMES, Params
+from .metrics import FLAG_METRICS
 from .objective import objective
 from .sim import Config, rollout
 
@@ -54,7 +55,7 @@ def in_axes_for(swept: Sequence[str]) -> Params:
 
 
 def _float_metrics(m: dict) -> dict:
-    return {k: v for k, v in m.items() if k != "diverged"}
+    return {k: v for k, v in m.items() if k not in FLAG_METRICS}
 
 
 def sens_name(metric: str, param: str) -> str:
