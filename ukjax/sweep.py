@@ -14,10 +14,21 @@ Library use: ``parse_spec(dict)`` or ``parse_toml(text)`` give a validated Spec;
 outputs into arrays shaped like the grid; ``reduce_map`` and ``heatmap_panels`` give the data
 of a heatmap. A spec that omits dt runs at the trajectory's default step (params.default_dt),
 as ``ukjax simulate`` does.
+
+Hardware (issue 10). [sweep] takes the static settings control_period, delay, saturation and
+anti_windup (the command's flags override them). U_max, noise_q, noise_v and noise_seed are
+ordinary parameters ([fixed], [grid], [random]; noise_seed not [random]); the static stages
+they need (sim.with_hardware) are compiled in when any value of the spec needs them. A [grid]
+may run over control_period and delay: these static axes are moved to the front of the result
+axes (Spec.axes), so that the rollouts of one static value are contiguous rows; each such group
+has its own Config (``Spec.configs``, one compile each). The row index of the result arrays is
+the global rollout index that keys the measurement noise.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import tomllib
@@ -25,14 +36,23 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .params import PARAM_NAMES, default_params, unused_params, validate
+from .metrics import FLAG_METRICS
+from .params import MAY_BE_INF, PARAM_NAMES, default_params, unused_params, validate
 from .sim import METRIC_NAMES, Config, check_run
 
 TABLES = ("sweep", "fixed", "grid", "random", "heatmap")
-SWEEP_KEYS = ("trajectory", "controller", "gamma", "T", "dt", "max_state")
+SWEEP_KEYS = ("trajectory", "controller", "gamma", "T", "dt", "max_state",
+              "control_period", "delay", "saturation", "anti_windup")
+#: [sweep] keys that are the hardware settings (the command's flags override them)
+HARDWARE_KEYS = ("control_period", "delay", "saturation", "anti_windup")
+HARDWARE_DEFAULTS = {"control_period": 0.0, "delay": 0, "saturation": "hard", "anti_windup": "none"}
+#: static Config fields a [grid] may run over (one compile per distinct value)
+STATIC_AXES = ("control_period", "delay")
 REDUCE = ("min", "mean", "max")
 #: metrics a heatmap may show (every float metric of a batch: sim.rollout's and the objective)
-FLOAT_METRICS = tuple(m for m in METRIC_NAMES if m != "diverged") + ("objective",)
+FLOAT_METRICS = tuple(m for m in METRIC_NAMES if m not in FLAG_METRICS) + ("objective",)
+#: boolean outputs (per rollout): diverged, chattering
+FLAGS = tuple(FLAG_METRICS)
 
 #: units of the parameters and metrics, for axis labels
 UNITS = {
@@ -42,6 +62,9 @@ UNITS = {
     "t_s": "s", "x0": "m", "y0": "m", "theta0": "rad", "vx0": "m/s", "vy0": "m/s", "omega0": "rad/s",
     "e_x_rms": "m", "e_y_rms": "m", "e_rms": "m", "e_ss_rms": "m", "e_max": "m",
     "U_A_rms": "V", "U_B_rms": "V", "U_C_rms": "V", "U_peak": "V", "alpha_max": "-", "objective": "-",
+    "U_max": "V", "noise_q": "m, rad", "noise_v": "m/s, rad/s", "noise_seed": "-",
+    "control_period": "s", "delay": "periods",
+    "U_peak_ss": "V", "U_cmd_peak": "V", "sat_frac": "-", "U_excess2": "V$^2$",
 }
 
 
@@ -56,6 +79,8 @@ class Spec(NamedTuple):
     resolved: dict       # JSON-able resolved spec (meta.json, fingerprint)
     text: Optional[str]  # the TOML text as given (copied beside the results), or None
     warnings: tuple = ()  # one-line messages for the user (e.g. a [fixed] value the controller ignores)
+    static: tuple = ()   # the grid axes that are static Config fields (control_period, delay), first in grid
+    configs: tuple = ()  # one Config per static group (row-major over the static axes); () means (cfg,)
 
     @property
     def axes(self) -> tuple:
@@ -72,15 +97,28 @@ class Spec(NamedTuple):
 
     @property
     def swept(self) -> tuple:
-        """Per-rollout Params fields: grid names, then the random ones."""
-        return tuple(self.grid) + (tuple(self.random["dists"]) if self.random else ())
+        """Per-rollout Params fields: grid names (static axes aside), then the random ones."""
+        return (tuple(k for k in self.grid if k not in self.static)
+                + (tuple(self.random["dists"]) if self.random else ()))
+
+    @property
+    def groups(self) -> tuple:
+        """The Config of each static group (one compile each), in row order."""
+        return self.configs or (self.cfg,)
+
+    @property
+    def group_size(self) -> int:
+        """Rollouts per static group (contiguous rows: group g is [g * size, (g + 1) * size))."""
+        return self.n // len(self.groups)
 
 
 # ---------------------------------------------------------------- spec parsing and validation
 
-def _num(x, what):
+def _num(x, what, inf_ok=False):
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         raise ValueError(f"{what} must be a number, got {x!r}")
+    if inf_ok and x == math.inf:  # U_max = inf: no limit
+        return math.inf
     if not math.isfinite(x):
         raise ValueError(f"{what} must be finite, got {x!r}")
     return float(x)
@@ -95,6 +133,8 @@ def _int(x, what, lo=1):
 
 
 def _param_name(name, table):
+    if name in STATIC_AXES:
+        raise ValueError(f"[{table}]: {name} is a static setting: give it in [sweep] (or as a [grid] axis)")
     if name not in PARAM_NAMES:
         raise ValueError(f"[{table}]: unknown parameter {name!r}; known: {', '.join(PARAM_NAMES)}")
     return name
@@ -105,7 +145,7 @@ def _grid_axis(name, v):
     if isinstance(v, list):
         if not v:
             raise ValueError(f"[grid] {name}: empty list")
-        vals = np.array([_num(x, f"[grid] {name} entry") for x in v])
+        vals = np.array([_num(x, f"[grid] {name} entry", inf_ok=name in MAY_BE_INF) for x in v])
         return vals, _looks_log(vals)
     if isinstance(v, dict):
         extra = sorted(set(v) - {"start", "stop", "num", "scale"})
@@ -131,6 +171,8 @@ def _looks_log(v) -> bool:
     """A listed axis is drawn on a log scale when positive, spanning >= 10x, and more evenly
     spaced in log than in linear terms (e.g. [0.01, 0.05, 0.1, 0.5, 1])."""
     v = np.sort(np.asarray(v, float))
+    if not np.isfinite(v).all():
+        return False
     if v.size < 2 or v[0] <= 0 or v[-1] / v[0] < 10:
         return False
     cv = lambda d: float(np.std(d) / np.mean(d)) if np.mean(d) > 0 else np.inf
@@ -167,6 +209,10 @@ def _check_values(trajectory, fixed, grid, samples):
     try:
         default_params(trajectory, **fixed)
         values = dict(grid, **samples)
+        seeds = np.asarray(values.get("noise_seed", []), float)
+        if np.any(seeds != np.round(seeds)):
+            bad = seeds[seeds != np.round(seeds)][0]
+            raise ValueError(f"parameter noise_seed must be an integer in [0, 2^32), got {bad}")
         for name, vals in values.items():
             for v in (float(np.min(vals)), float(np.max(vals))):
                 default_params(trajectory, **{**fixed, name: v})
@@ -245,7 +291,7 @@ def _warn_unused(cfg: Config, fixed: dict, grid: dict, random: Optional[dict]) -
 
 
 def parse_toml(text: str, *, source: str = "spec", T: Optional[float] = None,
-               dt: Optional[float] = None) -> Spec:
+               dt: Optional[float] = None, hardware: Optional[dict] = None) -> Spec:
     """Parse and validate the TOML text of a sweep spec (see ``parse_spec``).
 
     Args:
@@ -256,11 +302,55 @@ def parse_toml(text: str, *, source: str = "spec", T: Optional[float] = None,
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{source} is not valid TOML: {err}") from None
-    return parse_spec(data, T=T, dt=dt, text=text)
+    return parse_spec(data, T=T, dt=dt, text=text, hardware=hardware)
+
+
+def _hardware_settings(sw: dict, hardware: Optional[dict]) -> dict:
+    """The static hardware settings: HARDWARE_DEFAULTS, then [sweep], then ``hardware`` (flags)."""
+    out = dict(HARDWARE_DEFAULTS)
+    for k in HARDWARE_KEYS:
+        if k in sw:
+            v = sw[k]
+            if k == "control_period":
+                v = _num(v, "[sweep] control_period")
+            elif k == "delay":
+                v = _int(v, "[sweep] delay", lo=0)
+            elif not isinstance(v, str):
+                raise ValueError(f"[sweep] {k} must be a string, got {v!r}")
+            out[k] = v
+    for k, v in (hardware or {}).items():
+        if k not in HARDWARE_KEYS:
+            raise ValueError(f"unknown hardware setting {k!r}; known: {', '.join(HARDWARE_KEYS)}")
+        if v is not None:
+            out[k] = v
+    return out
+
+
+def _static_values(name, vals):
+    """The values of a static [grid] axis, checked: control_period >= 0, delay whole numbers >= 0."""
+    if np.any(vals < 0):
+        raise ValueError(f"[grid] {name}: values must be >= 0, got {float(vals.min()):g}")
+    if name == "delay" and np.any(vals != np.round(vals)):
+        raise ValueError(f"[grid] delay: values must be whole numbers of control periods, got {vals.tolist()}")
+    if len(np.unique(vals)) != len(vals):
+        raise ValueError(f"[grid] {name}: repeated values")
+    return vals
+
+
+def _needs(fixed: dict, values: dict, trajectory) -> tuple:
+    """(voltage_limit, sensor_noise): sim.with_hardware over every value a spec can take."""
+    base = default_params(trajectory, **fixed)
+
+    def all_of(name):
+        return np.asarray(values[name], float) if name in values else np.array([float(getattr(base, name))])
+
+    limit = bool(np.isfinite(all_of("U_max")).any())
+    noise = bool((all_of("noise_q") > 0).any() or (all_of("noise_v") > 0).any())
+    return limit, noise
 
 
 def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = None,
-               text: Optional[str] = None) -> Spec:
+               text: Optional[str] = None, hardware: Optional[dict] = None) -> Spec:
     """Validate a sweep spec given as a dict of its tables.
 
     Args:
@@ -268,6 +358,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
       T, dt: override [sweep] T and dt (``ukjax reproduce`` uses them). Without either, dt is
         the trajectory's default (params.default_dt), as in ``ukjax simulate``.
       text: the TOML text the dict came from, if any (kept in Spec.text).
+      hardware: {control_period, delay, saturation, anti_windup} overriding [sweep] (the
+        command's flags; None values are ignored). A flag for a [grid] axis is an error.
     Returns:
       Spec; Spec.warnings lists what is valid but probably not meant (unused parameters).
     Raises:
@@ -297,7 +389,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     if dt is not None:
         cfg_kw["dt"] = float(dt)
     cfg_kw.setdefault("dt", None)  # Config resolves params.default_dt(trajectory)
-    cfg = Config(**cfg_kw)
+    hw = _hardware_settings(sw, hardware)
+    cfg = Config(**cfg_kw, saturation=hw["saturation"], anti_windup=hw["anti_windup"])
     trajectory = cfg.constraint
 
     fixed_t = data.get("fixed", {})
@@ -310,12 +403,24 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     fixed = {_param_name(k, "fixed"): _num(v, f"[fixed] {k}") for k, v in fixed_t.items()}
     grid, log_axes = {}, []
     for k, v in grid_t.items():
-        _param_name(k, "grid")
+        if k in STATIC_AXES:
+            if k in sw:
+                raise ValueError(f"spec: {k} is both a [sweep] setting and a [grid] axis")
+            if (hardware or {}).get(k) is not None:
+                raise ValueError(f"--{k.replace('_', '-')} conflicts with the spec's [grid] axis {k}")
+        else:
+            _param_name(k, "grid")
         if k in fixed:
             raise ValueError(f"spec: parameter {k!r} is both fixed and gridded")
         grid[k], is_log = _grid_axis(k, v)
+        if k in STATIC_AXES:
+            grid[k] = _static_values(k, grid[k])
+            is_log = is_log and k == "control_period"
         if is_log:
             log_axes.append(k)
+    static = tuple(k for k in STATIC_AXES if k in grid)
+    if static:  # static axes first: each static value is a contiguous block of rows
+        grid = {**{k: grid[k] for k in static}, **{k: v for k, v in grid.items() if k not in static}}
     random = None
     if rand_t is not None:
         if not isinstance(rand_t, dict):
@@ -329,6 +434,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
             if k in ("n", "seed"):
                 continue
             _param_name(k, "random")
+            if k == "noise_seed":
+                raise ValueError("[random] noise_seed: the seed is an integer; give it in [fixed] or as a [grid] axis")
             if k in fixed or k in grid:
                 raise ValueError(f"spec: parameter {k!r} is both random and {'fixed' if k in fixed else 'gridded'}")
             dists[k] = _distribution(k, v)
@@ -337,10 +444,26 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
         random = dict(n=n, seed=seed, dists=dists)
     if not grid and random is None:
         raise ValueError("spec: [grid] needs at least one parameter (or give a [random] table)")
-    warnings = _warn_unused(cfg, fixed, grid, random)
+    params_grid = {k: v for k, v in grid.items() if k not in static}
+    warnings = _warn_unused(cfg, fixed, params_grid, random)
     samples = sample_random(random) if random else {}
-    _check_values(trajectory, fixed, grid, samples)
-    _check_run_window(cfg, fixed, dict(grid, **samples))
+    _check_values(trajectory, fixed, params_grid, samples)
+    limit, noise = _needs(fixed, dict(params_grid, **samples), trajectory)
+    configs = []
+    for combo in itertools.product(*(grid[k] for k in static)):
+        kw = {"control_period": hw["control_period"], "delay": hw["delay"]}
+        kw.update({k: (int(v) if k == "delay" else float(v)) for k, v in zip(static, combo)})
+        where = ", ".join(f"{k} = {v:g}" for k, v in zip(static, combo))
+        try:
+            if kw["control_period"] > 0 or kw["delay"] or limit or noise:
+                c = dataclasses.replace(cfg, **kw, voltage_limit=limit, sensor_noise=noise)
+            else:
+                c = cfg
+        except ValueError as err:
+            raise ValueError(f"spec: {err}" + (f" (at [grid] {where})" if where else "")) from None
+        _check_run_window(c, fixed, dict(params_grid, **samples))
+        configs.append(c)
+    cfg = configs[0]
     if isinstance(heat_t, dict):
         heat_t = [heat_t]
     if not isinstance(heat_t, list):
@@ -352,7 +475,9 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     resolved = {
         "sweep": {"trajectory": cfg.trajectory_name,
                   "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.T, "dt": cfg.dt,
-                  "max_state": cfg.max_state, "n_steps": cfg.n_steps},
+                  "max_state": cfg.max_state, "n_steps": cfg.n_steps,
+                  **{k: v for k, v in hw.items() if k not in static},
+                  "voltage_limit": limit, "sensor_noise": noise},
         "fixed": fixed,
         "grid": {k: v.tolist() for k, v in grid.items()},
         "log_axes": list(log_axes),
@@ -360,7 +485,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
                                                "dists": {k: list(v) for k, v in random["dists"].items()}},
         "heatmap": [dict(h, at={k: float(grid[k][i]) for k, i in h["at"].items()}) for h in heatmaps],
     }
-    return Spec(cfg, fixed, grid, tuple(log_axes), random, heatmaps, resolved, text, tuple(warnings))
+    return Spec(cfg, fixed, grid, tuple(log_axes), random, heatmaps, resolved, text, tuple(warnings),
+                static, tuple(configs) if static else ())
 
 
 # ---------------------------------------------------------------- rows of the flattened sweep
@@ -368,7 +494,7 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
 def row_values(spec: Spec, start: int, stop: int, samples: Optional[dict] = None) -> np.ndarray:
     """Parameter values of rollouts [start, stop): (stop - start, len(spec.swept)), float64."""
     idx = np.unravel_index(np.arange(start, stop, dtype=np.int64), spec.shape)
-    cols = [spec.grid[k][i] for k, i in zip(spec.grid, idx)]
+    cols = [spec.grid[k][i] for k, i in zip(spec.grid, idx) if k not in spec.static]
     if spec.random:
         samples = sample_random(spec.random) if samples is None else samples
         cols += [samples[k][idx[-1]] for k in spec.random["dists"]]
@@ -402,8 +528,14 @@ def dtype_name() -> str:
 
 
 def fingerprint(spec: Spec, sensitivity: bool, dtype: Optional[str] = None) -> str:
-    """Identity of a sweep's results: the resolved spec (heatmaps aside), precision, sensitivity."""
+    """Identity of a sweep's results: the resolved spec (heatmaps aside), precision, sensitivity.
+    Hardware settings at their defaults are left out (sweeps made before issue 10 resume)."""
     key = {k: v for k, v in spec.resolved.items() if k != "heatmap"}
+    sw = dict(key["sweep"])
+    for k, default in dict(HARDWARE_DEFAULTS, voltage_limit=False, sensor_noise=False).items():
+        if k in sw and sw[k] == default:
+            del sw[k]
+    key["sweep"] = sw
     key.update(dtype=dtype or dtype_name(), sensitivity=bool(sensitivity))
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -425,8 +557,9 @@ def shape_results(spec: Spec, flat: dict, samples: Optional[dict] = None) -> dic
 
 
 def output_names(arrays: dict) -> list:
-    """The per-rollout output arrays of a results dict: metrics, objective, diverged, sensitivities."""
-    names = [k for k in FLOAT_METRICS + ("diverged",) if k in arrays]
+    """The per-rollout output arrays of a results dict: metrics, objective, the flags (diverged,
+    chattering), sensitivities."""
+    names = [k for k in FLOAT_METRICS + FLAGS if k in arrays]
     return names + sorted(k for k in arrays if k.startswith("d_"))
 
 
@@ -520,10 +653,15 @@ def heatmap_axes(spec: Spec, x: str, y: str) -> dict:
                 xlog=x in spec.log_axes, ylog=y in spec.log_axes)
 
 
+def sensitivity_params(spec: Spec) -> tuple:
+    """The grid parameters --sensitivity differentiates with respect to (static axes aside)."""
+    return tuple(k for k in spec.grid if k not in spec.static)
+
+
 def heatmap_outputs(spec: Spec, h: dict, sensitivity: bool = False) -> list:
     """(file stem, [output name]) of each figure a [[heatmap]] gives: the metric, and with
     sensitivities one per grid parameter (d metric / d parameter)."""
     out = [(h["name"], [h["metric"]])]
     if sensitivity:
-        out += [(f"{h['name']}_d_{p}", [f"d_{h['metric']}_d_{p}"]) for p in spec.grid]
+        out += [(f"{h['name']}_d_{p}", [f"d_{h['metric']}_d_{p}"]) for p in sensitivity_params(spec)]
     return out

@@ -1,7 +1,8 @@
 """The `ukjax sweep` command: spec files, chunk files, resume, results files, heatmaps, Figs. 8-9.
 
 The spec itself is parsed and validated by the core (ukjax/sweep.py); this module reads the
-file, runs the chunks through batch.run_batch with a progress bar, and writes. Each finished
+file, runs the chunks through batch.run_chunk with a progress bar (one Config per static group:
+a grid over control_period or delay), and writes. Each finished
 chunk is written atomically to DIR/chunks/, so an interrupted sweep keeps its work and
 ``--resume`` finishes it with results identical to an uninterrupted run.
 
@@ -65,19 +66,22 @@ def read_spec_text(path: str) -> str:
         raise ValueError(f"spec {str(path)!r} is not valid TOML: {err}") from None
 
 
-def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None) -> core.Spec:
+def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None,
+              hardware: Optional[dict] = None) -> core.Spec:
     """A validated Spec from a TOML file path, a dict of the same tables, or a Spec (returned as is).
 
     Args:
       T, dt: override [sweep] T and dt (used by ``ukjax reproduce``).
+      hardware: {control_period, delay, saturation, anti_windup} overriding [sweep] (the
+        command's flags; None values are ignored).
     Raises:
       ValueError: one line naming the problem.
     """
     if isinstance(spec, core.Spec):
         return spec
     if isinstance(spec, dict):
-        return core.parse_spec(spec, T=T, dt=dt)
-    return core.parse_toml(read_spec_text(spec), source=f"spec {str(spec)!r}", T=T, dt=dt)
+        return core.parse_spec(spec, T=T, dt=dt, hardware=hardware)
+    return core.parse_toml(read_spec_text(spec), source=f"spec {str(spec)!r}", T=T, dt=dt, hardware=hardware)
 
 
 # ---------------------------------------------------------------- chunk files and resume
@@ -164,9 +168,19 @@ class _Bar:
 
 # ---------------------------------------------------------------- running
 
+def chunk_ranges(spec: core.Spec, rows: int) -> list:
+    """(start, stop) of every chunk: ``rows`` rollouts each, cut at the boundaries of the static
+    groups (one Config per chunk). Without static grid axes: [i rows, (i + 1) rows)."""
+    size = spec.group_size
+    per_group = math.ceil(size / rows)
+    return [(g * size + j * rows, min(g * size + (j + 1) * rows, (g + 1) * size))
+            for g in range(len(spec.groups)) for j in range(per_group)]
+
+
 def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int] = None,
              chunk: Optional[int] = None, sensitivity: bool = False, progress: bool = True,
-             T: Optional[float] = None, dt: Optional[float] = None, log=None) -> SweepResult:
+             T: Optional[float] = None, dt: Optional[float] = None, log=None,
+             hardware: Optional[dict] = None) -> SweepResult:
     """Run a sweep spec and write results.npz, results.csv, meta.json, heatmaps and the spec copy.
 
     Args:
@@ -178,6 +192,7 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
       progress: tqdm bar on stderr.
       T, dt: override the spec's horizon and step.
       log: callable for one-line messages (default: none).
+      hardware: {control_period, delay, saturation, anti_windup} overriding the spec's [sweep].
     Returns:
       SweepResult(spec, arrays, meta, figures).
     """
@@ -185,20 +200,21 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
     from .. import batch
 
     t_start = time.perf_counter()
-    spec = load_spec(spec, T=T, dt=dt)
+    spec = load_spec(spec, T=T, dt=dt, hardware=hardware)
     n_dev = batch.device_mesh(devices).size
-    chunk = core.even_chunk(spec.n, chunk, n_dev, batch.DEFAULT_CHUNK)
+    chunk = core.even_chunk(spec.group_size, chunk, n_dev, batch.DEFAULT_CHUNK)
     files.check_writable(out_dir)
     fp = core.fingerprint(spec, sensitivity)
     state = _read_state(out_dir) if resume else None
     if state is not None and state.get("fingerprint") != fp:
         raise ValueError(f"--resume: {out_dir!r} holds a sweep of a different spec, precision or "
                          "--sensitivity setting; use another --out")
-    wrt = tuple(spec.grid) if sensitivity else ()
+    wrt = core.sensitivity_params(spec) if sensitivity else ()
     runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
     rows = int(state["chunk_rows"]) if state is not None else runner.rows
     if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
-        runner = batch.make_runner(spec.cfg, spec.swept, math.ceil(rows / n_dev), devices, wrt)
+        chunk = math.ceil(rows / n_dev)
+        runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
     writer = jax.process_index() == 0
     chunks_dir = os.path.join(out_dir, "chunks")
     if writer:
@@ -210,23 +226,32 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
             files.write_json(os.path.join(chunks_dir, "state.json"),
                              {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
     n, samples = spec.n, core.sample_random(spec.random) if spec.random else None
-    n_chunks = math.ceil(n / rows)
-    done = {i for i in range(n_chunks) if resume and _chunk_done(out_dir, i, fp, i * rows, min(n, (i + 1) * rows))}
+    ranges = chunk_ranges(spec, rows)
+    n_chunks = len(ranges)
+    done = {i for i, (a, z) in enumerate(ranges) if resume and _chunk_done(out_dir, i, fp, a, z)}
     if done and log:
         log(f"resuming: {len(done)} of {n_chunks} chunks already done")
     t_run = time.perf_counter()
     computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
-    bar = _Bar(sum(min(n, (i + 1) * rows) - i * rows for i in range(n_chunks) if i not in done), progress)
+    bar = _Bar(sum(z - a for i, (a, z) in enumerate(ranges) if i not in done), progress)
+    base = core.base_params(spec)
+    size = spec.group_size
     try:
-        for b in batch.run_batch(spec.cfg, core.base_params(spec), lambda a, z: core.row_values(spec, a, z, samples),
-                                 n, spec.swept, runner=runner, chunk_rows=rows, skip=done.__contains__):
-            computed += b.stop - b.start
-            bar.update(b.stop - b.start)
+        for i, (start, stop) in enumerate(ranges):
+            if i in done:
+                continue
+            # one Config (and compile) per static group; the chunk's rows are its global
+            # rollout indices, which key the measurement noise
+            cfg_g = spec.groups[start // size]
+            run_g = runner if cfg_g == spec.cfg else batch.make_runner(cfg_g, spec.swept, chunk, devices, wrt)
+            outputs = batch.run_chunk(run_g, core.row_values(spec, start, stop, samples), base, start)
+            computed += stop - start
+            bar.update(stop - start)
             if first is None:
                 first = (computed, time.perf_counter() - t_run)
             if writer:
-                extra = {"__fingerprint": np.array(fp), "__start": np.array(b.start), "__stop": np.array(b.stop)}
-                files.write_npz(_chunk_file(out_dir, b.index), **b.outputs, **extra)
+                extra = {"__fingerprint": np.array(fp), "__start": np.array(start), "__stop": np.array(stop)}
+                files.write_npz(_chunk_file(out_dir, i), **outputs, **extra)
     finally:
         bar.close()
     run_s = time.perf_counter() - t_run
@@ -250,6 +275,8 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
                                        if first and computed > first[0] else None),
         "first_chunk_s": first[1] if first else None,
         "n_diverged": int(np.count_nonzero(arrays["diverged"])) if writer else None,
+        "n_chattering": (int(np.count_nonzero(arrays["chattering"])) if writer and "chattering" in arrays
+                         else None),
     }
     figures = []
     if writer:
@@ -326,14 +353,18 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
 # ---------------------------------------------------------------- the command
 
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
-        no_progress=False):
-    """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]``.
+        no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None):
+    """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]
+    [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]``.
 
     x32 is applied by cli.py before JAX starts (accepted here so that every flag can be passed).
+    The hardware flags override the spec's [sweep] keys of the same names (None: not given).
     Returns None (exit 0); user errors raise ValueError or OSError with a one-line message.
     """
+    hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
+                "anti_windup": anti_windup}
     try:
-        parsed = load_spec(spec)
+        parsed = load_spec(spec, hardware=hardware)
         if chunk is not None:
             core.even_chunk(1, chunk, 1, 1)  # validate before anything is created
         if devices is not None:
@@ -348,7 +379,8 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     m = res.meta
     rate = m["rollout_steps_per_s"]
     rate_s = f"{rate / 1e6:.2f} M rollout-steps/s" if rate else "nothing left to run"
-    print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged) "
+    chat = f", {m['n_chattering']} chattering" if m.get("n_chattering") else ""
+    print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged{chat}) "
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
           f"({m['n_devices']} {m['platform']} devices x chunk {m['chunk']}, {m['dtype']}); wrote {out}")
     return None
