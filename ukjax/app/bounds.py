@@ -2,10 +2,27 @@
 from __future__ import annotations
 
 import json
+import math
 
 from .. import bounds as core
 from ..params import Params
-from . import common
+from . import common, messages
+
+#: the one-line note when a run sets a voltage limit or (in its gains file) sampled control;
+#: bounds has no control-period flag, and its numbers are those of continuous, unlimited control
+HARDWARE_NOTE = "Theorem 1 assumes neither saturation nor sampling ({what}); these bounds (and --check) are for continuous, unlimited control"
+
+
+def hardware_note(p: Params, gains=None):
+    """The note's text when U_max is finite or the gains file's "hardware" samples, else None."""
+    what = []
+    if math.isfinite(float(p.U_max)):
+        what.append(f"U_max = {float(p.U_max):g} V")
+    if gains:
+        Tc = common.resolve_hardware(gains)["control_period"]
+        if Tc:
+            what.append(f"the gains file's control_period = {Tc:g} s")
+    return HARDWARE_NOTE.format(what=", ".join(what)) if what else None
 
 
 def _for_the_command_line(res: dict) -> dict:
@@ -26,6 +43,9 @@ def run(trajectory="circle", gains=None, set=None, T=20.0, dt=None, x32=False, d
     Raises: ValueError with a one-line message for bad input.
     """
     _, p = common.resolve_run("bounds", trajectory, "arc", gains, set)
+    note = hardware_note(p, gains)
+    if note:
+        messages.warn("bounds", note)
     res = core.compute_bounds(p, trajectory, T=T, dt=dt, d_bar=d_bar, check=check)
     print(json.dumps(_for_the_command_line(res), indent=2, allow_nan=True))
     return 0
