@@ -183,7 +183,11 @@ def solve_sampled(control_at_sample, hold_field, grid_point, x0, cs0, n_samples:
             x_new = jax.tree.map(lambda a, b: jnp.where(bad, a, b), x, x_new)
             return (k + 1, x_new, acc, bad, comp), None
 
-        (k, x, acc, bad, comp), _ = lax.scan(step, (c.k, c.x, acc, c.bad, c.comp), None, length=n_sub)
+        inner = (c.k, c.x, acc, c.bad, c.comp)
+        if n_sub == 1:  # Tc = dt: no inner loop (a length-1 scan costs a loop per sample)
+            (k, x, acc, bad, comp), _ = step(inner, None)
+        else:
+            (k, x, acc, bad, comp), _ = lax.scan(step, inner, None, length=n_sub)
         bad = bad | _is_bad(cs_next, max_state)
         cs_next = jax.tree.map(lambda a, b: jnp.where(bad, a, b), c.cs, cs_next)
         hist = (c.hist[1:] + (c.x,)) if delay else ()

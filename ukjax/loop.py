@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from . import actuator, control, robot
 from .metrics import GridPoint
+from .numerics import sincos_fused
 
 
 class LoopState(NamedTuple):
@@ -59,9 +60,10 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
         if saturation is None:
             force = robot.ideal_motor_force(p, tau)
         else:
-            U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1)
+            sc = sincos_fused(y.q[2])  # the measured heading is the true one here: one sin/cos
+            U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
             U = actuator.saturate(U_cmd, p.U_max, saturation)
-            force = robot.motor_force(p, y.q[2], U)
+            force = robot.motor_force(p, y.q[2], U, sc)
             if anti_windup == "freeze":
                 ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
         q_ddot = robot.plant_acceleration(p, t, y.q_dot, force)

@@ -96,6 +96,35 @@ def _horner(z, coefs):
     return acc
 
 
+def _sincos_poly(x):
+    k = jnp.round(x * (2.0 / math.pi))
+    r = ((x - k * _PIO2[0]) - k * _PIO2[1]) - k * _PIO2[2]
+    z = r * r
+    s = r + r * z * _horner(z, _SIN)
+    c = 1.0 - 0.5 * z + z * z * _horner(z, _COS)
+    n = jnp.bitwise_and(k.astype(jnp.int64), 3)
+    sin = jnp.where(n == 0, s, jnp.where(n == 1, c, jnp.where(n == 2, -s, -c)))
+    cos = jnp.where(n == 0, c, jnp.where(n == 1, -s, jnp.where(n == 2, -c, s)))
+    return sin, cos
+
+
+@jax.custom_jvp
+def sincos_fused(x):
+    """``sincos`` without the materialisation: for a stage whose consumers fuse with it (the
+    held-voltage plant of sampled control), where a barrier would split the step's fusion."""
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float64:
+        return jnp.sin(x), jnp.cos(x)
+    return _sincos_poly(x)
+
+
+@sincos_fused.defjvp
+def _sincos_fused_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos_fused(x)
+    return (s, c), (c * dx, -s * dx)
+
+
 @jax.custom_jvp
 def sincos(x):
     """(sin x, cos x) from one range reduction and two short polynomials, all elementwise.
@@ -109,15 +138,7 @@ def sincos(x):
     x = jnp.asarray(x)
     if x.dtype != jnp.float64:
         return jnp.sin(x), jnp.cos(x)
-    k = jnp.round(x * (2.0 / math.pi))
-    r = ((x - k * _PIO2[0]) - k * _PIO2[1]) - k * _PIO2[2]
-    z = r * r
-    s = r + r * z * _horner(z, _SIN)
-    c = 1.0 - 0.5 * z + z * z * _horner(z, _COS)
-    n = jnp.bitwise_and(k.astype(jnp.int64), 3)
-    sin = jnp.where(n == 0, s, jnp.where(n == 1, c, jnp.where(n == 2, -s, -c)))
-    cos = jnp.where(n == 0, c, jnp.where(n == 1, -s, jnp.where(n == 2, -c, s)))
-    return jax.lax.optimization_barrier((sin, cos))
+    return jax.lax.optimization_barrier(_sincos_poly(x))
 
 
 @sincos.defjvp

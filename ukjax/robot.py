@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import sincos
+from .numerics import sincos, sincos_fused
 
 PHI = jnp.pi / 3  # angle phi of eq. (2): 120 degree wheel spacing
 
@@ -70,21 +70,26 @@ def input_matrix(theta, L, T1):
     return T1 * wheel_jacobian(theta, L).T
 
 
-def voltages(tau, theta, L, T1):
+def voltages(tau, theta, L, T1, sc=None):
     """Wheel voltages U = (T1 J^T)^-1 tau that produce the generalised force tau [V].
 
     Closed form: (T1 J^T)^-1 = J (J^T J)^-1 / T1 with J^T J = diag(3/2, 3/2, 3 L^2), so
     U = J(theta) diag(2/3, 2/3, 1/(3 L^2)) tau / T1. Returns (U_A, U_B, U_C).
+    sc: (sin theta, cos theta) if the caller has them (a stage that also needs motor_force).
     """
-    s, c = sincos(theta)  # vectorised (numerics.sincos): libm sin/cos were 30% of the step
+    s, c = sincos(theta) if sc is None else sc  # vectorised: libm sin/cos were 30% of the step
     sm, cm, sp, cp = _shifted(s, c)
     gx, gy, gth = tau[0] / (1.5 * T1), tau[1] / (1.5 * T1), L * tau[2] / (3.0 * L * L * T1)
     return (-s * gx + c * gy + gth, sm * gx - cm * gy + gth, sp * gx - cp * gy + gth)
 
 
-def motor_force(p, theta, U):
-    """Generalised force of the true motors, T1_true J(theta)^T U (eqs. 4, 7) [N, N, N m]."""
-    s, c = sincos(theta)
+def motor_force(p, theta, U, sc=None):
+    """Generalised force of the true motors, T1_true J(theta)^T U (eqs. 4, 7) [N, N, N m].
+
+    sc: (sin theta, cos theta) if the caller has them; else computed here without a fusion
+    barrier (this runs inside every RK4 stage of a limited or sampled loop).
+    """
+    s, c = sincos_fused(theta) if sc is None else sc
     sm, cm, sp, cp = _shifted(s, c)
     k = (1.0 + p.dT1) * p.T1
     return (k * (-s * U[0] + sm * U[1] + sp * U[2]),
