@@ -3,10 +3,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ukjax.numerics import sincos
+import pytest
+
+from ukjax.numerics import sincos, sincos_fused
 
 
-def test_values_match_libm():
+@pytest.mark.parametrize("sincos", [sincos, sincos_fused], ids=["materialised", "fused"])
+def test_values_match_libm(sincos):
     rng = np.random.default_rng(0)
     x = np.concatenate([np.linspace(-20.0, 20.0, 40001), rng.uniform(-1e6, 1e6, 20000),
                         np.pi / 4 * np.arange(-16, 17), [0.0, -0.0, 1e-300, 5e-324, -1e-8]])
@@ -18,7 +21,8 @@ def test_values_match_libm():
     np.testing.assert_allclose(np.asarray(s)[small], np.sin(x[small]), rtol=2.3e-16, atol=0)
 
 
-def test_derivatives_and_vmap():
+@pytest.mark.parametrize("sincos", [sincos, sincos_fused], ids=["materialised", "fused"])
+def test_derivatives_and_vmap(sincos):
     x = jnp.array([-3.0, -0.4, 0.0, 0.9, 2.5, 7.0])
     ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
     dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
