@@ -139,3 +139,18 @@ def test_sampled_gradients_match_central_differences(controller, names):
         cd = (float(Jj(x0 + e)) - float(Jj(x0 - e))) / (2 * h)
         assert np.isfinite(g[i])
         assert abs(g[i] - cd) <= 2e-3 * abs(cd) + 1e-6, (names[i], g[i], cd)
+
+
+def test_noise_draws_are_standard_normal_and_independent():
+    from ukjax import loop
+    k = loop.noise_key(default_params("circle"), 3)
+    z = np.asarray(jax.vmap(lambda j: jnp.stack(loop.normals(k, j, 6, jnp.float64)))(jnp.arange(40000)))
+    n = z.size
+    assert abs(z.mean()) < 5 / np.sqrt(n) and abs(z.std() - 1) < 5 / np.sqrt(2 * n)
+    assert abs(np.mean(z ** 4) - 3) < 0.1  # Gaussian tails, not uniform
+    c = np.corrcoef(z.T)
+    assert np.max(np.abs(c - np.eye(6))) < 0.03  # components independent
+    assert abs(np.corrcoef(z[:-1, 0], z[1:, 0])[0, 1]) < 0.03  # samples independent
+    k2 = loop.noise_key(default_params("circle"), 4)
+    z2 = np.asarray(jnp.stack(loop.normals(k2, 0, 6, jnp.float64)))
+    assert not np.allclose(z2, z[0])

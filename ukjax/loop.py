@@ -80,9 +80,41 @@ def _freeze(ctrl_dot, sat):
     return jax.tree.map(lambda d: jnp.where(sat, jnp.zeros_like(d), d), ctrl_dot)
 
 
-def noisy(p, meas: control.Measurement, key) -> control.Measurement:
+def _mix32(x):
+    """A 32-bit integer hash (lowbias32, Wellons): a bijection with good avalanche."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def normals(key, j, n: int, dtype):
+    """n standard normal draws for sample j of the rollout whose noise key is ``key``.
+
+    Counter-based: uniforms from a 32-bit hash of (key, j, component), then Box-Muller. The
+    draws depend only on (key, j), so resumed or re-chunked runs get the same noise. (jax.random
+    per sample was 20x slower than the whole sampled loop on CPU; the rollout's key still comes
+    from jax.random: ``noise_key``.)
+    """
+    data = jax.random.key_data(key).astype(jnp.uint32)
+    base = _mix32(_mix32(data[..., 0] ^ _mix32(jnp.asarray(j).astype(jnp.uint32))) ^ data[..., 1])
+    m = (n + 1) // 2
+    out = []
+    for i in range(m):
+        h1 = _mix32(base + jnp.uint32((2 * i + 1) * 0x9E3779B9 & 0xFFFFFFFF))
+        h2 = _mix32(base + jnp.uint32((2 * i + 2) * 0x9E3779B9 & 0xFFFFFFFF))
+        u1 = (h1.astype(dtype) + 0.5) / 4294967296.0  # in (0, 1)
+        u2 = (h2.astype(dtype) + 0.5) / 4294967296.0
+        r = jnp.sqrt(-2.0 * jnp.log(u1))
+        s, c = sincos_fused(2.0 * jnp.pi * u2)
+        out += [r * c, r * s]
+    return out[:n]
+
+
+def noisy(p, meas: control.Measurement, key, j) -> control.Measurement:
     """The measurement plus Gaussian noise: std noise_q on (X, Y, theta), noise_v on the velocities."""
-    n = jax.random.normal(key, (6,), dtype=jnp.result_type(meas.q[0]))
+    n = normals(key, j, 6, jnp.result_type(meas.q[0]))
     return control.Measurement(tuple(x + p.noise_q * n[i] for i, x in enumerate(meas.q)),
                                tuple(v + p.noise_v * n[3 + i] for i, v in enumerate(meas.q_dot)))
 
@@ -111,7 +143,7 @@ def sampled_stages(con, ctrl: control.Controller, p, Tc: float, saturation: str,
     def control_at_sample(j, t_j, x, cs):
         meas = sensor(p, x)
         if noise:
-            meas = noisy(p, meas, jax.random.fold_in(key, j))
+            meas = noisy(p, meas, key, j)
         tau, cs_dot = ctrl.apply(p, cs, t_j, meas)
         U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1)
         U = actuator.saturate(U_cmd, p.U_max, saturation)
