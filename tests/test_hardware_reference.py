@@ -186,7 +186,7 @@ def _compare(case, tol, tol_emax=None, tol_U=None):
 @pytest.mark.parametrize("traj,ctrl,dt,U_max", CONT_CASES)
 def test_continuous_saturation_matches_reference(traj, ctrl, dt, U_max):
     case = (traj, ctrl, (), T_SHORT, dt, 0.0, 0, U_max)
-    ours, ref = _compare(case, TOL_CONT[traj, ctrl])
+    ours, ref = _compare(case, TOL_CONT)
     assert ref["sat_frac"] > 0 and ours["chattering"] is False
 
 
@@ -204,8 +204,10 @@ SAMPLED_CASES = [  # (traj, ctrl, dt, Tc, delay, U_max)
 @pytest.mark.parametrize("traj,ctrl,dt,Tc,delay,U_max", SAMPLED_CASES)
 def test_sampled_matches_reference(traj, ctrl, dt, Tc, delay, U_max):
     case = (traj, ctrl, (), T_SHORT, dt, Tc, delay, U_max)
-    tol_U = TOL_SENSITIVE if (traj, ctrl, Tc, delay, U_max) in SENSITIVE else None
-    _compare(case, TOL_SAMPLED, tol_U=tol_U)
+    if (traj, ctrl, Tc, delay, U_max) in SENSITIVE:
+        _compare(case, TOL_SENSITIVE[0], tol_U=TOL_SENSITIVE[1])
+    else:
+        _compare(case, TOL_SAMPLED)
 
 
 SPIN_CASES = [  # (items, Tc, delay, U_max)
@@ -216,30 +218,47 @@ SPIN_CASES = [  # (items, Tc, delay, U_max)
 
 @pytest.mark.parametrize("items,Tc,delay,U_max", SPIN_CASES)
 def test_spinning_robot_holds_voltages(items, Tc, delay, U_max):
-    """The robot spins at 2 rad/s: ukjax matches the held-voltage reference and is many
-    tolerances away from the held-force one."""
+    """The robot spins at 2 rad/s: ukjax matches the held-voltage reference, and the held-force
+    reference is beyond even the issue's 1% acceptance (measured: 0.68 in U_A_rms for default eps,
+    0.048 in U_cmd_peak and 0.024 in e_ss_rms for eps = 0.05), i.e. >= 1e4 tolerances away."""
     case = ("circle", "arc", items, T_SHORT, 1e-3, Tc, delay, U_max)
     ours, ref = _compare(case, TOL_SAMPLED)
     forces = _ref(*case, hold="force")
     rel_f = _rel(ours, forces)
-    assert max(rel_f.values()) > 10 * TOL_SAMPLED, rel_f
+    assert max(rel_f.values()) > 0.02, rel_f
 
 
-# Tolerances (relative, every metric in KEYS; see the module docstring for the measured values)
-TOL_CONT = {("circle", "arc"): 1e-4, ("circle", "pid"): 1e-4,
-            ("square", "arc"): 1e-3, ("square", "pid"): 1e-4}
-TOL_SAMPLED = 1e-4
+# Tolerances (relative, every metric in KEYS). Measured at T = 1.5 s, t_s = 0.5 s (largest
+# relative difference over KEYS, ukjax vs reference_hw):
+#   continuous, saturated at start-up (RK4 at dt vs DOP853): circle ARC 2.9e-6 (U_C_rms; errors
+#     1.8e-7), circle PID 3.0e-6, square ARC 3.2e-6 (errors 8.8e-9), square PID 5.7e-8  -> 3e-5
+#   sampled (RK4 inside the holds vs DOP853 piecewise; the plant alone is smooth): every case
+#     <= 2.5e-12, except the spinning eps = 0.05 case, 3.3e-7 (U_C_rms)                  -> 1e-6
+#   the sensitive case below: errors 2.4e-6, voltages 2.4e-3                       -> 1e-5 / 1e-2
+# The issue's acceptance is 1% (e_max 5%); these are 300x to 1e4x tighter.
+TOL_CONT = 3e-5
+TOL_SAMPLED = 1e-6
 #: Sampled ARC at Tc = 1 ms against 24 V: the boundary layer's loop gain Gamma^2 / (eps Omega)
 #: times Tc is above 2, so the sampled loop limit-cycles against the limit (sat_frac 0.97), and
 #: from t ~ 0.9 s the held voltages depend on round-off: the reference's own RK4 plant against its
 #: DOP853 plant differs by 2.7e-3 in U_A_rms and 2.1e-3 in sat_frac (3 holds of 1500), ukjax vs
 #: either by <= 3.2e-3, while the error metrics agree to 3.3e-6. The issue's 1% then.
 SENSITIVE = {("circle", "arc", 1e-3, 0, 24.0)}
-TOL_SENSITIVE = 1e-2
+TOL_SENSITIVE = (1e-5, 1e-2)  # errors, U-driven metrics
 U_DRIVEN = ("U_A_rms", "U_B_rms", "U_C_rms", "sat_frac")
 
 
 # ------------------------------------------------------------------------ full horizons (slow)
+# T = 20 s, t_s = 2 s, the issue's acceptance (1%, e_max 5%). Measured (ukjax vs reference_hw):
+#   continuous: circle ARC 5.1e-7, circle PID 6.8e-7, square PID 9.5e-9; square ARC e_max 1.5%
+#     (errors 2.7e-4): RK4 at 2.5e-4 on the square's corners, as without a limit (params.py
+#     DEFAULT_DT: e_max within 1.4% over 20 s);
+#   sampled: square ARC 2.9e-13, circle PID unsaturated 2.3e-13; the permanently saturated ones
+#     are sensitive to round-off over 20 s: circle ARC Tc 5 ms, d 1, 20 V: e_ss_rms 0.83% (the
+#     reference's RK4 plant vs its DOP853 plant: 0.30%; ukjax vs that RK4 reference: 0.53%);
+#     square PID 5 ms 20 V: U_cmd_peak 0.29% (reference RK4 vs DOP853 0.24%); circle PID 1 ms d 1
+#     24 V: U_A_rms 7.3e-4 (0.45%); circle ARC 1 ms 24 V: sat_frac 0.3%, errors 6.7e-4;
+#     circle PID 5 ms 20 V: 6.6e-5.
 @pytest.mark.slow
 @pytest.mark.parametrize("traj,ctrl,dt,U_max", CONT_CASES)
 def test_continuous_saturation_full_horizon(traj, ctrl, dt, U_max):
