@@ -44,6 +44,14 @@ Metrics (the issue's item 5):
   - alpha_max: continuous, max over the grid; sampled, max over alpha_0 .. alpha_N (alpha_N is
     the value after the last update, i.e. the controller state at t = T).
 Noise is not modelled (ukjax draws it from its own PRNG): only noise_q = noise_v = 0.
+
+The square's path at t = 0 (sin t = 0): the branch just after (``path_sgn``), where
+tests/reference.py takes sign(0) = 0; only the t = 0 voltage differs (145.5 V there vs 140.3 V).
+Measured self-consistency (tests/test_hardware_reference.py): U_max = inf, Tc = 0 reproduces
+tests/reference.py to 1e-9; under start-up saturation the own RK4 and DOP853 agree to <= 3e-6
+(circle) and 1.2e-4 (square ARC, dt 2.5e-4); the piecewise DOP853 plant and an RK4 plant at dt
+agree to ~1e-12 in the sampled cases, except where the sampled loop limit-cycles against the limit
+(there the held voltages depend on round-off: 2.7e-3 in U_rms at T = 1.5 s, up to 0.45% over 20 s).
 """
 import math
 
