@@ -2,6 +2,7 @@
 files, resume, heatmaps, the command). Any grid point == simulate, resume == an uninterrupted run,
 diverged rollouts excluded from reductions and marked, CLI bad input, unused parameters, t_s >= T,
 the default dt is simulate's."""
+import hashlib
 import json
 import os
 
@@ -120,7 +121,7 @@ def test_missing_spec_file(tmp_path):
 
 def test_shipped_specs_are_valid():
     sizes = {}
-    for name in ("fig8_9.toml", "kc_eps.toml", "grid4d.toml", "mc_plant.toml"):
+    for name in ("fig8_9.toml", "kc_eps.toml", "grid4d.toml", "mc_plant.toml", "hardware.toml"):
         spec = app_sweep.load_spec(app_sweep.spec_path(name))
         sizes[name] = spec.n
         assert spec.heatmaps, name
@@ -129,6 +130,29 @@ def test_shipped_specs_are_valid():
     assert app_sweep.load_spec(app_sweep.spec_path("mc_plant.toml")).random is not None
     with pytest.raises(ValueError, match="unknown spec"):
         app_sweep.spec_path("no_such_spec.toml")
+    hw = app_sweep.load_spec(app_sweep.spec_path("hardware.toml"))
+    assert hw.static == ("control_period",) and len(hw.groups) == 3
+    assert all(c.delay == 1 and c.voltage_limit and c.sensor_noise for c in hw.groups)
+
+
+def test_specs_without_hardware_keep_their_config_and_fingerprint():
+    """Issue 10 leaves sweeps without hardware settings as they were: the plain Config (no
+    actuator or noise stage compiled in) and a fingerprint without the hardware keys."""
+    spec = app_sweep.load_spec(app_sweep.spec_path("fig8_9.toml"))
+    assert spec.cfg == Config(trajectory="circle", controller="arc", T=spec.cfg.T, dt=spec.cfg.dt)
+    assert spec.static == () and spec.groups == (spec.cfg,) and spec.swept == tuple(spec.grid)
+    key = {k: v for k, v in spec.resolved.items() if k != "heatmap"}
+    key["sweep"] = {k: v for k, v in key["sweep"].items() if k not in sweep.HARDWARE_DEFAULTS
+                    and k not in ("voltage_limit", "sensor_noise")}
+    key.update(dtype=sweep.dtype_name(), sensitivity=False)
+    assert sweep.fingerprint(spec, False) == hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def test_flag_metrics_are_not_heatmap_metrics():
+    assert "chattering" not in sweep.FLOAT_METRICS and "diverged" not in sweep.FLOAT_METRICS
+    assert set(sweep.FLAGS) == {"chattering", "diverged"}
+    for m in ("U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2"):
+        assert m in sweep.FLOAT_METRICS and m in sweep.UNITS
 
 
 def test_grid_axis_of_an_unused_parameter_is_an_error():
