@@ -9,7 +9,9 @@ With an actuator limit (issue 10) the voltage metrics are those of the applied v
 U_cmd_peak (largest commanded |U|), sat_frac (fraction of grid points, or of control periods
 when sampled, with a saturated wheel), U_excess2 (mean of sum_i relu(|U_cmd,i| - U_max)^2, the
 tuning penalty) and chattering (see CHATTER_FLIPS) say what the limit did; U_peak_ss is the
-applied peak over t >= t_s. In sampled mode the voltage metrics are exact for the holds:
+applied peak over t >= t_s. t_settle is the first grid time after which ||e|| stays within
+settle_band until T (0 if it never leaves the band; T, with settled = false, if it is outside at
+T); overshoot is the largest ||e|| after the error first enters the band. In sampled mode the voltage metrics are exact for the holds:
 U_i_rms = sqrt(sum_k U_i,k^2 Tc / T), no command at t = T.
 The objective J is computed from these outside the rollout (objective.py).
 """
@@ -27,9 +29,10 @@ from .numerics import safe_div, safe_hypot, safe_sqrt
 
 METRIC_NAMES = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max",
                 "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "alpha_max",
-                "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2", "chattering", "diverged")
+                "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2", "t_settle", "overshoot",
+                "settled", "chattering", "diverged")
 #: Boolean metrics (the rest are floats).
-FLAG_METRICS = ("chattering", "diverged")
+FLAG_METRICS = ("settled", "chattering", "diverged")
 
 #: A continuous run is flagged ``chattering`` when, at least this many times, a wheel's command
 #: moves by U_max or more between two consecutive grid points with one of them beyond the limit:
@@ -56,7 +59,10 @@ class Acc(NamedTuple):
     alpha_max: jax.Array
     u_peak: jax.Array   # max |U_i| (applied)
     u_peak_ss: jax.Array  # the same over t >= t_s
-    lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2, flips, last signs)
+    t_out: jax.Array = None     # last grid time with ||e|| > settle_band (-1: never)
+    entered: jax.Array = None   # ||e|| has been <= settle_band at some grid point
+    overshoot: jax.Array = None  # max ||e|| after it first entered the band
+    lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2, flips, last commands)
 
 
 def settle_index(t_s, h):
@@ -85,7 +91,8 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
 
     def init():
         lim = (zero, zero, zero, zero, (zero, zero, zero)) if limited else None
-        return Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero, lim)
+        return Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero,
+                   zero - 1.0, jnp.zeros((), bool), zero, lim)
 
     def _voltages(acc, w, in_ss, U, U_cmd, continuous, first=False):
         u2 = tuple(s + w * u * u for s, u in zip(acc.u2, U))
@@ -116,6 +123,9 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
             ess2=acc.ess2 + w_ss * en * en,
             e_max=jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
             alpha_max=jnp.maximum(acc.alpha_max, functools.reduce(jnp.maximum, g.alpha)),
+            t_out=jnp.where(en > p.settle_band, t, acc.t_out),
+            overshoot=jnp.where(acc.entered | (en <= p.settle_band), jnp.maximum(acc.overshoot, en), acc.overshoot),
+            entered=acc.entered | (en <= p.settle_band),
         )
         if g.U is not None:
             acc = _voltages(acc, w, in_ss, g.U, g.U_cmd if limited else None, True, k == 0)
@@ -135,6 +145,10 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
             "e_ss_rms": safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": acc.e_max,
             "U_A_rms": u[0], "U_B_rms": u[1], "U_C_rms": u[2], "U_peak": acc.u_peak,
             "alpha_max": acc.alpha_max, "U_peak_ss": acc.u_peak_ss,
+            # settled: inside the band at T (the last point out is before T)
+            "settled": acc.t_out < T - 0.5 * h,
+            "t_settle": jnp.where(acc.t_out < 0, 0.0, jnp.minimum(acc.t_out + h, T)),
+            "overshoot": acc.overshoot,
         }
         if limited:
             cmd_peak, n_sat, ex2, flips, _ = acc.lim

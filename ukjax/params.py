@@ -44,6 +44,7 @@ class Params(NamedTuple):
     noise_seed: float = 0.0  # integer seed of the measurement noise (a sweep axis like any other)
     # --- metrics ---
     t_s: float = 2.0       # settling time after which e_max and e_ss_rms are taken [s]
+    settle_band: float = 1e-3  # ||e|| band of the settling time t_settle and the overshoot [m]
     # --- initial state (defaults depend on the trajectory, see initial_state_defaults) ---
     x0: float = 1.05       # X(0) [m]
     y0: float = 0.95       # Y(0) [m]
@@ -72,7 +73,7 @@ INITIAL_STATE = {
 DEFAULT_DT = {"circle": 1e-3, "square": 2.5e-4, "unicycle": 1e-3}
 
 #: Parameters that must be strictly positive.
-POSITIVE = ("m", "I", "L", "T1", "T2", "Omega", "k_c", "eps", "k_a", "k_b")
+POSITIVE = ("m", "I", "L", "T1", "T2", "Omega", "k_c", "eps", "k_a", "k_b", "settle_band")
 #: Parameters that must be non-negative.
 NON_NEGATIVE = ("lam", "alpha0", "Kp", "Ki", "Kd", "t_s", "noise_q", "noise_v", "noise_seed")
 #: Parameters that may be +inf (meaning "no limit").
