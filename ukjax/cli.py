@@ -12,6 +12,15 @@ import os
 import sys
 
 
+DESCRIPTION = ("Simulate, sweep, tune and check the Udwadia-Kalaba adaptive robust control (ARC) of a "
+               "three-wheeled omnidirectional robot against PID, after Sun et al. (IEEE Access).")
+EPILOG = ("`ukjax COMMAND --help` shows a command's flags with their defaults; `ukjax params` lists "
+          "every --set name with its unit and default.")
+GAMMAS = ("eq51", "eq50")
+WORST = ("mean", "cvar", "max")
+GRADS = ("auto", "reverse", "forward")
+
+
 def _configure_jax(x32: bool, devices: int | None = None):
     n = devices or os.cpu_count() or 1
     flags = os.environ.get("XLA_FLAGS", "")
@@ -21,16 +30,47 @@ def _configure_jax(x32: bool, devices: int | None = None):
     jax.config.update("jax_enable_x64", not x32)
 
 
+def _choice(flag, names, message=None):
+    """An argparse type that accepts one of ``names`` (shown as {a,b} in the usage) and words a
+    wrong value as one line, as the shell would ("unknown trajectory 'x'; known: ...")."""
+    def check(value):
+        if value not in names:
+            raise argparse.ArgumentTypeError(
+                (message or "{flag} must be one of {known}, got {value!r}").format(
+                    flag=flag, known=", ".join(names), value=value))
+        return value
+    check.__name__ = flag.lstrip("-")
+    return check
+
+
+def _braces(names):
+    return "{" + ",".join(names) + "}"
+
+
+TRAJECTORY_HELP = ("circle (eq. 52) or square (eq. 53): the paper's paths; unicycle: a nonholonomic "
+                   "example (drive forward at 0.5 m/s with no sideways slip, turn at 1 rad/s)")
+
+
 def _common(p, trajectory=True, controller=True):
+    from .params import CONTROLLER_PARAMS, DEFAULT_DT
     if trajectory:
-        p.add_argument("--trajectory", default="circle", help="circle (eq. 52), square (eq. 53) or unicycle (nonholonomic example)")
+        names = tuple(DEFAULT_DT)
+        p.add_argument("--trajectory", default="circle", metavar=_braces(names),
+                       type=_choice("--trajectory", names, "unknown trajectory {value!r}; known: {known}"),
+                       help=TRAJECTORY_HELP)
     if controller:
-        p.add_argument("--controller", default=None, help="arc (adaptive robust) or pid (default: the gains file's controller, else arc)")
-    p.add_argument("--gains", metavar="FILE.json", help="JSON file of parameter values (e.g. gains.json written by `ukjax tune`)")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="set one parameter (repeatable); see README for names")
-    p.add_argument("--T", type=float, default=20.0, help="simulated time [s] (default 20)")
-    p.add_argument("--dt", type=float, default=None, help="RK4 step [s] (default 1e-3; 2.5e-4 on the square, see README)")
-    p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, slightly less accurate)")
+        names = tuple(CONTROLLER_PARAMS)
+        p.add_argument("--controller", default=None, metavar=_braces(names),
+                       type=_choice("--controller", names, "unknown controller {value!r}; known: {known}"),
+                       help="arc (adaptive robust control) or pid (default: the gains file's controller, else arc)")
+    p.add_argument("--gains", metavar="FILE.json",
+                   help="JSON file of parameter values (e.g. gains.json written by `ukjax tune`); --set wins over it")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="set one parameter (repeatable); `ukjax params` lists the names, units and defaults")
+    p.add_argument("--T", type=float, default=20.0, metavar="SECONDS", help="simulated time [s]")
+    p.add_argument("--dt", type=float, default=None, metavar="SECONDS",
+                   help="RK4 step [s] (default: 1e-3 on the circle and the unicycle, 2.5e-4 on the square)")
+    p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, within 1%% on the default case)")
 
 
 def _hardware(p):
@@ -45,8 +85,24 @@ def _hardware(p):
                    help="freeze: no adaptation / PID integration while a wheel saturates (default none)")
 
 
+class _Formatter(argparse.HelpFormatter):
+    """Help with each flag's default appended, unless it has none (None, False) or says it."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if (action.default is None or action.default is False or action.default == argparse.SUPPRESS
+                or not action.option_strings
+                or "default" in h or "%(default)" in h):
+            return h
+        return h + " (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (the usage is one `--help` away)."""
+    """argparse with one-line errors (the usage is one `--help` away) and defaults in the help."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Formatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -54,56 +110,80 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser():
     from . import __version__
-    ap = _Parser(prog="ukjax", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="ukjax", description=DESCRIPTION, epilog=EPILOG)
     ap.add_argument("--version", action="version", version=f"ukjax {__version__}")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
     _common(p)
     _hardware(p)
-    p.add_argument("--gamma", default="eq51", help="eq51 (scalar alpha, default) or eq50 (3-vector alpha)")
-    p.add_argument("--record-every", type=int, default=10, help="record every N steps for plots (default 10)")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--gamma", default="eq51", metavar=_braces(GAMMAS), type=_choice("--gamma", GAMMAS),
+                   help="the adaptive law's Gamma: eq51 (one scalar alpha) or eq50 (a 3-vector alpha)")
+    p.add_argument("--record-every", type=int, default=10, metavar="N",
+                   help="store every N-th RK4 step in trajectory.npz and the figures")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for metrics.json, trajectory.npz and the PNG figures (created)")
 
     p = sub.add_parser("reproduce", help="the paper's Table 2 and Figs. 2-13, with report.md")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--T", type=float, default=20.0, help="simulated time [s] (default 20)")
-    p.add_argument("--dt", type=float, default=None, help="RK4 step [s] (default: per trajectory, 1e-3 circle, 2.5e-4 square)")
-    p.add_argument("--x32", action="store_true")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for table2.json/.md, fig02.png ... fig13.png and report.md (created)")
+    p.add_argument("--T", type=float, default=20.0, metavar="SECONDS", help="simulated time of every run [s]")
+    p.add_argument("--dt", type=float, default=None, metavar="SECONDS",
+                   help="RK4 step [s] (default: per trajectory, 1e-3 circle, 2.5e-4 square)")
+    p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--no-sweep", action="store_true", help="skip Figs. 8-9 (the k_a x k_b sweep)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("sweep", help="grid / Monte Carlo sweep from a TOML spec, heatmaps")
-    p.add_argument("spec", metavar="SPEC.toml")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (see README, Sweeps; shipped: sweeps/*.toml)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for results.npz/.csv, meta.json, heatmaps and chunks/ (created)")
     p.add_argument("--resume", action="store_true", help="skip chunks already written in DIR")
-    p.add_argument("--devices", type=int, default=None, help="number of devices to shard over (default: all)")
-    p.add_argument("--chunk", type=int, default=None, help="rollouts per device per chunk")
-    p.add_argument("--x32", action="store_true")
+    p.add_argument("--devices", type=int, default=None, metavar="N", help="number of devices to shard over (default: all)")
+    p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
+    p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
     _hardware(p)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("tune", help="gradient-based gain tuning with optax")
     _common(p)
     _hardware(p)
-    p.add_argument("--params", default=None, help="comma-separated parameters to tune (default: all gains but alpha0)")
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--lr", type=float, default=0.05)
+    p.add_argument("--params", default=None, metavar="NAME,NAME,...",
+                   help="comma-separated parameters to tune (default: all the controller's gains but alpha0)")
+    p.add_argument("--steps", type=int, default=100, metavar="N", help="optimiser (adam) steps")
+    p.add_argument("--lr", type=float, default=0.05, help="adam learning rate, on log(gain)")
     p.add_argument("--robust", type=int, default=None, metavar="N", help="average the objective over N sampled plants")
-    p.add_argument("--worst", default="mean", help="robust flavour: mean, cvar (worst 20%% mean) or max")
-    p.add_argument("--grad", default="auto", help="gradient: reverse (checkpointed), forward (one tangent per "
-                   "gain) or auto (forward for the nominal plant, reverse for --robust batches; default)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--worst", default="mean", metavar=_braces(WORST), type=_choice("--worst", WORST),
+                   help="robust flavour: mean, cvar (mean of the worst 20%%) or max, over the --robust plants")
+    p.add_argument("--grad", default="auto", metavar=_braces(GRADS),
+                   type=_choice("--grad", GRADS, "--grad must be auto, reverse or forward, got {value!r}"),
+                   help="gradient: reverse (checkpointed), forward (one tangent per gain) or auto "
+                   "(forward for the nominal plant, reverse for --robust batches)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="random seed of the --robust plants")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for gains.json, history.csv, summary.json, run.json and figures (created)")
 
     p = sub.add_parser("bounds", help="Theorem 1 as numbers (eqs. 20-21, 47-49), optionally checked by a rollout")
     _common(p, controller=False)
-    p.add_argument("--d-bar", type=float, default=None, help="d_bar of eq. (49) (default 2R)")
+    p.add_argument("--d-bar", type=float, default=None, metavar="X", help="d_bar of eq. (49) (default 2R)")
     p.add_argument("--check", action="store_true", help="simulate and compare ||psi(t)|| with d(r) and T(d_bar, r)")
+    p.add_argument("--json", dest="as_json", action="store_true", help="print the full result as JSON instead of the table")
 
     p = sub.add_parser("bench", help="benchmarks against peers on this machine")
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quick", action="store_true", help="small batches and short horizons (under 3 minutes)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for results.json, RESULTS.md and scaling.png (created)")
+
+    p = sub.add_parser("params", help="every --set name with its unit, default per trajectory and controller")
+    p.add_argument("--json", dest="as_json", action="store_true", help="print the table as JSON")
+
+    p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): figures, compare.md, compare.csv")
+    p.add_argument("runs", nargs="+", metavar="DIR", help="run folders written by `ukjax simulate` (or `ukjax tune`)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for compare.md, compare.csv and compare_*.png (created)")
+    p.add_argument("--labels", default=None, metavar="A,B,...", help="one label per run (default: the folder names)")
     return ap
 
 
@@ -115,11 +195,16 @@ COMMANDS = {
     "tune": ("ukjax.app.tune", "run"),
     "bounds": ("ukjax.app.bounds", "run"),
     "bench": ("ukjax.bench", "run"),
+    "params": ("ukjax.app.params_cmd", "run"),
+    "compare": ("ukjax.app.compare", "run"),
 }
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a usage error (already printed, one line)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     kwargs = {k: v for k, v in vars(args).items() if k != "command"}
     try:
         _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))

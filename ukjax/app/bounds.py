@@ -34,7 +34,7 @@ def _for_the_command_line(res: dict) -> dict:
 
 
 def run(trajectory="circle", gains=None, set=None, T=20.0, dt=None, x32=False, d_bar=None,
-        check=False):
+        check=False, as_json=False):
     """``ukjax bounds``: print the Theorem 1 certificate as JSON on stdout.
 
     Args (the parsed flags): trajectory; gains (gains file path or None); set (list of
@@ -47,7 +47,11 @@ def run(trajectory="circle", gains=None, set=None, T=20.0, dt=None, x32=False, d
     if note:
         messages.warn("bounds", note)
     res = core.compute_bounds(p, trajectory, T=T, dt=dt, d_bar=d_bar, check=check)
-    print(json.dumps(_for_the_command_line(res), indent=2, allow_nan=True))
+    if as_json:
+        print(json.dumps(_for_the_command_line(res), indent=2, allow_nan=True))
+    else:  # the table for people (app/bounds_table.py)
+        from .bounds_table import bounds_table
+        print(bounds_table(_for_the_command_line(res)))
     return 0
 
 

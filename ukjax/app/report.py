@@ -174,7 +174,7 @@ def reproduce_configs(T=20.0, dt=None):
     return runs
 
 
-def reproduce_tables(T=20.0, dt=None):
+def reproduce_tables(T=20.0, dt=None, progress=None):
     """Run circle and square with ARC and PID (paper defaults). Returns (table, records, configs).
 
     dt: RK4 step [s]; None takes params.default_dt per trajectory. Records every 10 ms.
@@ -185,6 +185,8 @@ def reproduce_tables(T=20.0, dt=None):
         table[traj], records[traj] = {}, {}
         for ctrl in ("arc", "pid"):
             cfg, p = runs[traj, ctrl]
+            if progress:  # one line per stage on stderr (app/progress.py)
+                progress(f"{traj}, {ctrl.upper()}: simulate {cfg.n_steps * cfg.step:g} s")
             res = simulate(cfg, p)
             table[traj][ctrl] = res.metrics
             records[traj][ctrl] = dict(res.record, t_s=float(p.t_s))
@@ -212,7 +214,7 @@ def fig8_9_markdown(arrays: dict) -> str:
     return "\n".join(lines)
 
 
-def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False):
+def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progress=False):
     """``ukjax reproduce``: Table 2, the figures and report.md into ``out``; prints the report's path.
 
     Args (the parsed flags): out folder; T, dt [s] (dt None: per trajectory); x32 (JAX is
@@ -221,30 +223,39 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False):
     """
     reproduce_configs(T, dt)  # bad T, dt or t_s >= T: an error before any compute
     files.check_writable(out)
-    run_reproduce(out, T=T, dt=dt, with_sweep=not no_sweep)
+    from . import progress
+    stages = progress.stages("reproduce", 6 + (not no_sweep), progress.wanted(no_progress))
+    run_reproduce(out, T=T, dt=dt, with_sweep=not no_sweep, progress=stages)
     print(f"wrote {os.path.join(out, 'report.md')}")
     return 0
 
 
-def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep: bool = True) -> dict:
+def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep: bool = True,
+                  progress=None) -> dict:
     """`ukjax reproduce`: Table 2, Figs. 2-7 and 10-13 (8-9 from the k_a x k_b sweep), report.md."""
     t0 = time.perf_counter()
-    table, records, cfgs = reproduce_tables(T, dt)
+    table, records, cfgs = reproduce_tables(T, dt, progress)
     files.ensure_dir(out)
     files.write_json(os.path.join(out, "table2.json"), table)
     md_table = table2_markdown(table, cfgs["circle"].n_steps * cfgs["circle"].step)
     files.write_text(os.path.join(out, "table2.md"), md_table)
     figs = []
+    if progress:
+        progress("Table 2 and Figs. 2-7, 10-13")
     for traj in ("circle", "square"):
         write_rollout_figures(out, records[traj], cfgs[traj], numbers=FIG_NUMBERS[traj])
         figs += list(FIG_NUMBERS[traj].values())
     extra_sections = []
     if with_sweep:
         from .sweep import figs_8_9  # the sweep shell (ukjax/app/sweep.py), imported only when used
+        if progress:
+            progress("Figs. 8-9: the k_a x k_b sweep")
         res = figs_8_9(out, T=T, dt=cfgs["circle"].step)
         extra_sections.append(fig8_9_markdown(res["result"].arrays))
         figs += ["fig08", "fig09"]
     from .bounds import report_markdown as bounds_markdown
+    if progress:
+        progress("Theorem 1 (bounds --check)")
     extra_sections.append(bounds_markdown(default_params("circle"), "circle"))
     wall = time.perf_counter() - t0
     lines = ["# ukjax reproduction of Sun et al., UK adaptive robust control of an omnidirectional robot", "",
