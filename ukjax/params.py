@@ -56,6 +56,44 @@ class Params(NamedTuple):
 
 PARAM_NAMES = Params._fields
 
+#: Every field's unit and a one-line description (what ``ukjax params`` prints; kept next to the
+#: NamedTuple above, and tested to name every field).
+PARAM_INFO = {
+    "m": ("kg", "nominal mass m_bar (what the controller knows); the true mass is m + dm sin(t)"),
+    "dm": ("kg", "amplitude of the true mass variation m_tilde (Sec. IV)"),
+    "I": ("kg m^2", "moment of inertia about the centre"),
+    "L": ("m", "wheel-to-centre distance"),
+    "T1": ("N/V", "motor force per volt (eq. 4; not given by the paper)"),
+    "T2": ("N s/m", "motor damping (eq. 4; not given by the paper)"),
+    "dT1": ("-", "relative error of the true T1: T1_true = T1 (1 + dT1)"),
+    "dT2": ("-", "relative error of the true T2: T2_true = T2 (1 + dT2)"),
+    "fx": ("N", "constant external force on X"),
+    "fy": ("N", "constant external force on Y"),
+    "ftheta": ("N m", "constant external torque on theta"),
+    "Omega": ("-", "Omega = Omega * I (eq. 20), positive"),
+    "k_c": ("1/s", "feedback gain of tau2 (eq. 22)"),
+    "eps": ("-", "boundary layer of tau3 (eq. 28)"),
+    "k_a": ("-", "adaptation gain of the leakage law (eq. 29)"),
+    "k_b": ("1/s", "leakage of the adaptive law (eq. 29)"),
+    "lam": ("1/s", "servo-constraint stabilisation c = xd_dot - lam (x - x_d); 0: the paper's literal constraint"),
+    "alpha0": ("-", "initial adaptive parameter alpha_tilde(0)"),
+    "Kp": ("1/s^2", "PID proportional gain, tau = M_bar (Kp e + Ki int e + Kd e_dot)"),
+    "Ki": ("1/s^3", "PID integral gain"),
+    "Kd": ("1/s", "PID derivative gain"),
+    "U_max": ("V", "per-wheel voltage limit; inf (JSON null): no limit"),
+    "noise_q": ("m, rad", "std of the measured X, Y and theta noise (sampled control only)"),
+    "noise_v": ("m/s, rad/s", "std of the measured velocity noise (sampled control only)"),
+    "noise_seed": ("-", "integer seed of the measurement noise"),
+    "t_s": ("s", "settling time after which e_max, e_ss_rms and U_peak_ss are taken"),
+    "settle_band": ("m", "||e|| band of the settling time t_settle and the overshoot"),
+    "x0": ("m", "initial X"),
+    "y0": ("m", "initial Y"),
+    "theta0": ("rad", "initial heading theta"),
+    "vx0": ("m/s", "initial X velocity"),
+    "vy0": ("m/s", "initial Y velocity"),
+    "omega0": ("rad/s", "initial yaw rate"),
+}
+
 #: The paper's initial conditions per trajectory (Sec. IV and eq. 54).
 INITIAL_STATE = {
     "circle": dict(x0=1.05, y0=0.95, theta0=math.pi / 6, vx0=0.1, vy0=0.06, omega0=-0.02),
