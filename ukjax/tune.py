@@ -1,30 +1,31 @@
-"""Gradient-based gain tuning (``ukjax tune``): log-space gains, optax, robust plant batches.
+"""Gradient-based gain tuning as a library: log-space gains, optax, robust plant batches.
 
 The loss is the objective J of objective.py (the same function ``ukjax simulate`` reports as
-``objective``), on the nominal plant or averaged over a batch of sampled plants (mean, CVaR or
-max). Gains are optimised as u = log(gain), so they stay positive and a step changes them by a
-relative amount. The optimiser is optax: apply_if_finite(chain(clip_by_global_norm, adam)).
-Loss, gradient through the whole horizon and the optax update form one jitted train step. The
-gradient is reverse mode (jax.checkpoint around chunks of ``REMAT_EVERY`` steps, so memory is
-bounded) for plant batches, and by default forward mode (jax.jacfwd, one tangent per gain) for
-the nominal plant alone, where it is about 6x cheaper on a CPU (``grad_mode``); both are exact
-and tested against central differences.
+``objective``), computed from a rollout's metrics, on the nominal plant or reduced over a batch
+of sampled plants (mean, CVaR or max). Rollouts flagged diverged (or with a non-finite J) are
+left out of the loss: their frozen metrics are finite but meaningless; a step where every
+rollout is left out is a bad step. Gains are optimised as u = log(gain), so they stay positive
+and a step changes them by a relative amount. The optimiser is optax:
+apply_if_finite(chain(clip_by_global_norm, adam)). Loss, gradient through the whole horizon and
+the optax update form one jitted train step. The gradient is reverse mode (jax.checkpoint around
+chunks of ``REMAT_EVERY`` steps, so memory is bounded) for plant batches, and by default forward
+mode (jax.jacfwd, one tangent per gain) for the nominal plant alone, where it is about 6x cheaper
+on a CPU (``grad_mode``); both are exact and tested against central differences.
 
 Robust plants (``PlantDistribution``): mass-variation amplitude dm ~ U(0, dm_max); motor
 mismatch dT1, dT2 ~ base + U(-h, h) independently; initial position (x0, y0) and velocity
 (vx0, vy0) offsets ~ U(-h, h) around the base initial state. Training plants come from
 PRNGKey(seed) folded with 0; the held-out plants used to evaluate before and after tuning
 (``N_HELD_OUT`` of them, always, robust or not) from the same key folded with 1.
+
+Pure: no files, no printing, no progress bar (progress is a callback). ``tune_and_evaluate`` is
+what ``ukjax tune`` runs; ukjax.app.tune writes its outputs.
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
-import io
 import math
-import os
-import sys
 import time
 from typing import Callable, NamedTuple, Optional, Sequence
 
@@ -33,15 +34,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .objective import Weights, describe, objective
-from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params, default_params
-from .sim import Config, rollout, simulate
+from .objective import Weights, objective
+from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
+from .sim import Config, check_run, rollout, simulate, with_hardware
 
 #: Gains each controller may tune, and the default selection (all but alpha0).
 TUNABLE = {"arc": ARC_GAINS, "pid": PID_GAINS}
 DEFAULT_TUNED = {"arc": tuple(g for g in ARC_GAINS if g != "alpha0"), "pid": PID_GAINS}
 FLAVOURS = ("mean", "cvar", "max")
-CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch
+CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plants kept)
 REMAT_EVERY = 200       # steps per jax.checkpoint chunk (MEASURED.md: 100-200 is the sweet spot)
 CLIP_NORM = 10.0        # global-norm clip of the log-space gradient (only spikes are clipped)
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
@@ -51,13 +52,31 @@ MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
 GRAD_LIMIT = 1e6
 N_HELD_OUT = 64         # held-out plants for evaluation
 RECORD_EVERY = 10       # as `ukjax simulate` (its --record-every default), for compare.png
+GRAD_MODES = ("reverse", "forward")
+DT_CHECK_TOL = 0.01     # dt_check: a relative change of J above this when dt is halved is suspect
 
 #: Parameters a robust batch samples per plant (see PlantDistribution).
 SAMPLED = ("dm", "dT1", "dT2", "x0", "y0", "vx0", "vy0")
 
 
+class SettingError(ValueError):
+    """A tuning setting out of range, worded with the argument names in braces (``template``)
+    so that a caller can render them under its own names (the command line: its flags)."""
+
+    #: the arguments of tune_and_evaluate that messages may name
+    ARGS = ("steps", "lr", "n_plants", "flavour", "mode", "names")
+
+    def __init__(self, template: str, **values):
+        self.template, self.values = template, values
+        super().__init__(self.render())
+
+    def render(self, names: Optional[dict] = None) -> str:
+        names = names or {}
+        return self.template.format(**{a: names.get(a, a) for a in self.ARGS}, **self.values)
+
+
 class PlantDistribution(NamedTuple):
-    """The uncertain-plant distribution of ``--robust`` (uniform, independent)."""
+    """The uncertain-plant distribution of a robust batch (uniform, independent)."""
     dm_max: float = 1.0     # dm ~ U(0, dm_max): amplitude of m(t) = m + dm sin t [kg] (paper: 0.5)
     dT_half: float = 0.2    # dT1, dT2 ~ base + U(-dT_half, dT_half): motor constants off by +-20% [-]
     pos_half: float = 0.05  # x0, y0 ~ base + U(-pos_half, pos_half) [m]
@@ -115,17 +134,29 @@ def _shard_batch(plants: Params) -> Params:
     return Params(*(jax.device_put(v, row if f in SAMPLED else rep) for f, v in zip(PARAM_NAMES, plants)))
 
 
-def reduce_batch(J, flavour: str):
-    """Robust loss of a batch of objectives J (B,): 'mean', 'cvar' (mean of the worst
-    ceil(CVAR_FRACTION B)) or 'max'."""
+def reduce_batch(J, flavour: str, keep=None):
+    """Robust loss of a batch of objectives J (B,) over the plants where ``keep`` is true.
+
+    flavour: 'mean', 'cvar' (mean of the worst ceil(CVAR_FRACTION n) of the n kept plants) or
+    'max'. keep: (B,) bool, default all. Left-out entries get neither value nor gradient (they
+    are masked before any arithmetic, so a non-finite J there cannot leak in). With no plant
+    kept the loss is NaN (a bad step for the optimiser).
+    """
+    if flavour not in FLAVOURS:
+        raise ValueError(f"unknown robust flavour {flavour!r}; known: {', '.join(FLAVOURS)}")
+    keep = jnp.ones(J.shape, bool) if keep is None else keep
+    n = jnp.sum(keep.astype(jnp.int32))
     if flavour == "mean":
-        return jnp.mean(J)
-    if flavour == "max":
-        return jnp.max(J)
-    if flavour == "cvar":
-        k = max(1, math.ceil(CVAR_FRACTION * J.shape[0]))
-        return jnp.mean(jax.lax.top_k(J, k)[0])
-    raise ValueError(f"unknown robust flavour {flavour!r}; known: {', '.join(FLAVOURS)}")
+        loss = jnp.sum(jnp.where(keep, J, 0.0)) / jnp.maximum(n, 1).astype(J.dtype)
+    elif flavour == "max":
+        loss = jnp.max(jnp.where(keep, J, -jnp.inf))
+    else:
+        # the worst k of the kept plants, k known only at run time: sort all, weight the first k
+        k = jnp.maximum(1, jnp.ceil(CVAR_FRACTION * n.astype(J.dtype))).astype(jnp.int32)
+        top = jax.lax.top_k(jnp.where(keep, J, -jnp.inf), J.shape[0])[0]
+        first = jnp.arange(J.shape[0]) < k
+        loss = jnp.sum(jnp.where(first, top, 0.0)) / k.astype(J.dtype)
+    return jnp.where(n > 0, loss, jnp.nan)
 
 
 def with_gains(p: Params, names: Sequence[str], theta) -> Params:
@@ -135,35 +166,37 @@ def with_gains(p: Params, names: Sequence[str], theta) -> Params:
 
 def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str = "mean",
                  weights: Optional[Weights] = None) -> Callable:
-    """The tuning loss (theta, plants) -> (J, number of diverged rollouts), theta in natural units.
+    """The tuning loss (theta, plants) -> (J, number of rollouts left out), theta in natural units.
 
     batched=False: plants is one Params (the nominal plant); True: a batch from sample_plants,
-    reduced by ``flavour``. weights: None for the default objective (what simulate reports),
-    else objective.objective(metrics, weights) (library use: other trade-offs).
+    reduced by ``flavour`` over the plants kept. A rollout flagged diverged, or whose J is not
+    finite, is left out (the nominal plant alone: the loss is NaN). weights: None for the default
+    objective (what simulate reports), else objective.objective(metrics, weights).
     """
     names = tuple(names)
+    w = Weights() if weights is None else weights
 
     def one(p):
         m, _ = rollout(cfg, p)
-        J = m["objective"] if weights is None else objective(m, weights)
-        return J, m["diverged"]
+        J = objective(m, w)
+        return J, ~m["diverged"] & jnp.isfinite(J)
 
     def loss(theta, plants):
         if not batched:
-            J, div = one(with_gains(plants, names, theta))
-            return J, div.astype(jnp.int32)
+            J, keep = one(with_gains(plants, names, theta))
+            return jnp.where(keep, J, jnp.nan), (~keep).astype(jnp.int32)
         # every plant gets its own copy of the gains (sharded like the plants): reverse mode then
         # sums the per-plant cotangents once, after the scan. With one shared theta the backward
         # scan reduces theta's cotangent over the batch at every step, an all-reduce per step
-        # across devices (18x slower on 2 devices, measured by benchmarks/runner.py grad_pp).
+        # across devices (18x slower on 2 devices, measured by the bench's grad_pp).
         n = plants.dm.shape[0]
         tb = jnp.broadcast_to(theta, (n, theta.shape[0]))
         mesh = _batch_mesh(n)
         if mesh is not None:
             from jax.sharding import NamedSharding, PartitionSpec
             tb = jax.lax.with_sharding_constraint(tb, NamedSharding(mesh, PartitionSpec("batch", None)))
-        J, div = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes()))(tb, plants)
-        return reduce_batch(J, flavour), jnp.sum(div.astype(jnp.int32))
+        J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes()))(tb, plants)
+        return reduce_batch(J, flavour, keep), jnp.sum((~keep).astype(jnp.int32))
 
     return loss
 
@@ -172,9 +205,6 @@ def make_optimizer(lr: float) -> optax.GradientTransformation:
     """adam after a global-norm clip, skipping non-finite updates (optax.apply_if_finite)."""
     return optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(CLIP_NORM), optax.adam(lr)),
                                  max_consecutive_errors=MAX_BAD_STEPS)
-
-
-GRAD_MODES = ("reverse", "forward")
 
 
 def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation, mode: str = "reverse") -> Callable:
@@ -199,6 +229,7 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation, 
     def value_and_grad(u, data):
         if mode == "reverse":
             return jax.value_and_grad(log_loss, has_aux=True)(u, data)
+
         def f(x):
             loss, aux = log_loss(x, data)
             return loss, (loss, aux)
@@ -223,9 +254,10 @@ class History(NamedTuple):
     theta: np.ndarray       # (S, P) gains, natural units
     grad_norm: np.ndarray   # (S,) ||dJ/du||, u = log(gain)
     skipped: np.ndarray     # (S,) bool: update skipped (see note)
-    diverged: np.ndarray    # (S,) int: training rollouts flagged diverged
+    diverged: np.ndarray    # (S,) int: training rollouts diverged (left out of the loss)
     time_s: np.ndarray      # (S,) wall time since the start of the loop [s]
-    note: np.ndarray        # (S,) str: '', 'non-finite' or 'exploding' (norm > GRAD_LIMIT)
+    note: np.ndarray        # (S,) str: '', 'non-finite', 'exploding' (norm > GRAD_LIMIT) or
+                            # 'diverged' (every training rollout left out)
 
 
 class TuneResult(NamedTuple):
@@ -236,8 +268,13 @@ class TuneResult(NamedTuple):
     stop_reason: str        # '' when all steps ran
 
 
+_WHAT = {"non-finite": "non-finite gradient of the objective", "exploding": "exploding gradient of the objective",
+         "diverged": "every training rollout diverged"}
+
+
 def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
-             progress: Optional[Callable[[int, float], None]] = None) -> TuneResult:
+             progress: Optional[Callable[[int, float], None]] = None,
+             n_plants: Optional[int] = None) -> TuneResult:
     """Run ``steps`` updates of a train step from make_train_step and keep the best gains.
 
     The gradient is taken at the starting point and after every update (steps + 1 evaluations;
@@ -245,29 +282,35 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
     gradient norm exceeds GRAD_LIMIT, is skipped (its update is not applied) and the gains
     retreat halfway towards the last good point, since the same point would fail again (the
     loss is deterministic). After MAX_BAD_STEPS consecutive skips, or a bad starting point,
-    tuning stops. The best row is the one with the lowest loss among good rows with no
-    diverged rollout.
+    tuning stops. The best row is the good row with the fewest diverged training rollouts
+    and, among those, the lowest loss (losses over different sets of kept plants are not
+    comparable; a step that diverges fewer plants is better). n_plants: the number of training rollouts (the aux of the step counts
+    those left out), to name a step where all of them were 'diverged'.
     """
     theta0 = np.asarray(theta0, dtype=np.result_type(float) if jax.config.jax_enable_x64 else np.float32)
     u = jnp.log(jnp.asarray(theta0))
     u_good = None
     opt_state = make_optimizer(lr).init(u)
     rows, bad, stop, g0 = [], 0, "", None
-    best, best_loss = 0, math.inf
+    best, best_key = 0, (math.inf, math.inf)
     t0 = time.perf_counter()
     for k in range(steps + 1):
         u_new, state_new, loss, g, div, finite = step_fn(u, opt_state, data)
         loss, div, g = float(loss), int(div), np.asarray(g)
         with np.errstate(over="ignore", invalid="ignore"):
             gnorm = float(np.linalg.norm(g))
-        note = "" if bool(finite) and gnorm <= GRAD_LIMIT else (
-            "non-finite" if not bool(finite) else "exploding")
+        if bool(finite) and gnorm <= GRAD_LIMIT:
+            note = ""
+        elif n_plants is not None and div >= n_plants:
+            note = "diverged"
+        else:
+            note = "non-finite" if not bool(finite) else "exploding"
         theta = theta0 if k == 0 else np.exp(np.asarray(u))
         rows.append((k, loss, theta, gnorm, bool(note), div, time.perf_counter() - t0, note))
         if k == 0:
             g0 = g
-        if not note and div == 0 and loss < best_loss:
-            best, best_loss = k, loss
+        if not note and (div, loss) < best_key:
+            best, best_key = k, (div, loss)
         if progress:
             progress(k, loss)
         if k == steps:
@@ -276,8 +319,8 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
             bad += 1
             if u_good is None or bad >= MAX_BAD_STEPS:
                 where = "at the starting gains" if u_good is None else f"in {bad} consecutive steps"
-                stop = (f"stopped at step {k}: {note} gradient of the objective {where} (see the note "
-                        f"column of history.csv); the best gains with a usable gradient are kept")
+                stop = (f"stopped at step {k}: {_WHAT[note]} {where}; "
+                        f"the best gains with a usable gradient are kept")
                 break
             u = u_good + 0.5 * (u - u_good)
             continue
@@ -291,10 +334,18 @@ def _remat_cfg(cfg: Config) -> Config:
     return cfg if cfg.remat_every else dataclasses.replace(cfg, remat_every=REMAT_EVERY)
 
 
+def check_start(base: Params, names: Sequence[str]) -> None:
+    """Raise ValueError unless every gain in ``names`` is > 0 in ``base`` (tuned in log space)."""
+    for n in names:
+        v = float(getattr(base, n))
+        if not v > 0:
+            raise ValueError(f"cannot tune {n} from {v}: gains are tuned in log space, start it > 0")
+
+
 def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: float = 0.05,
          plants: Optional[Params] = None, flavour: str = "mean", progress=None,
          weights: Optional[Weights] = None, mode: str = "reverse") -> TuneResult:
-    """Tune the gains ``names`` from their values in ``base`` (library entry point of ``ukjax tune``).
+    """Tune the gains ``names`` from their values in ``base`` (the optimiser loop alone).
 
     Args:
       cfg: Config (a remat_every of 0 is replaced by REMAT_EVERY).
@@ -305,17 +356,19 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
       progress: optional callback(step, loss); weights: see objective_fn; mode: see make_train_step.
     Returns:
       TuneResult.
+    Raises:
+      ValueError: a tuned gain that is not > 0; t_s >= T (sim.check_run).
     """
     names = tuple(names)
+    check_start(base, names)
+    check_run(cfg, base)
     theta0 = [float(getattr(base, n)) for n in names]
-    for n, v in zip(names, theta0):
-        if not v > 0:
-            raise ValueError(f"cannot tune {n} from {v}: gains are tuned in log space, start it > 0 (--set {n}=...)")
-    cfg = _remat_cfg(cfg)
+    cfg = _remat_cfg(with_hardware(cfg, base))
     batched = plants is not None
     loss = objective_fn(cfg, names, batched, flavour, weights)
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
-    return optimise(make_train_step(loss, make_optimizer(lr), mode), theta0, data, steps, lr, progress)
+    n = int(plants.dm.shape[0]) if batched else 1
+    return optimise(make_train_step(loss, make_optimizer(lr), mode), theta0, data, steps, lr, progress, n)
 
 
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
@@ -331,7 +384,8 @@ def _grad_fn(cfg: Config, names: tuple):
 
 
 def evaluate_batch(cfg: Config, plants: Params) -> dict:
-    """Mean metrics over a plant batch (one jitted vmap); 'diverged' becomes the fraction diverged."""
+    """Mean metrics and objective over a plant batch (one jitted vmap); 'diverged' becomes the
+    fraction diverged."""
     fn = _eval_fn(cfg)
     m = jax.device_get(fn(_shard_batch(_as_arrays(plants))))
     return {k: float(np.mean(np.asarray(v, float))) for k, v in m.items()}
@@ -340,9 +394,14 @@ def evaluate_batch(cfg: Config, plants: Params) -> dict:
 _EVAL_CACHE: dict = {}
 
 
+def _metrics_and_objective(cfg: Config, p: Params) -> dict:
+    m, _ = rollout(cfg, p)
+    return dict(m, objective=objective(m))
+
+
 def _eval_fn(cfg: Config):
     if cfg not in _EVAL_CACHE:
-        _EVAL_CACHE[cfg] = jax.jit(jax.vmap(lambda p: rollout(cfg, p)[0], in_axes=(plant_axes(),)))
+        _EVAL_CACHE[cfg] = jax.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
     return _EVAL_CACHE[cfg]
 
 
@@ -354,191 +413,31 @@ def _nominal_cfg(cfg: Config) -> Config:
     return dataclasses.replace(cfg, remat_every=0, record_every=rec)
 
 
-def evaluate(cfg: Config, p: Params, held_out: Params):
-    """Metrics of gains ``p``: (nominal metrics, nominal record, held-out mean metrics).
+class Evaluation(NamedTuple):
+    """Gains evaluated on the nominal plant and on the held-out plants."""
+    nominal: dict           # metrics incl. objective, as ``ukjax simulate`` reports them
+    record: Optional[dict]  # the nominal rollout recorded every RECORD_EVERY steps (NumPy), or None
+    held_out: dict          # mean metrics over the held-out plants ('diverged': the fraction)
+
+
+def evaluate(cfg: Config, p: Params, held_out: Params) -> Evaluation:
+    """Metrics of gains ``p`` on the nominal plant and the held-out plants.
 
     The nominal rollout is ``sim.simulate`` with record_every RECORD_EVERY, i.e. what
-    ``ukjax simulate`` runs with its defaults, so its numbers are the same.
+    ``ukjax simulate`` runs with its defaults, so its numbers are the same. The held-out plants
+    take p's controller gains.
     """
     cfg0 = dataclasses.replace(cfg, remat_every=0, record_every=0)
     res = simulate(_nominal_cfg(cfg), p)
     gains = {n: getattr(p, n) for n in TUNABLE[cfg.controller]}
-    return res.metrics, res.record, evaluate_batch(cfg0, held_out._replace(**gains))
-
-
-# --- command line ---
-
-def parse_names(spec: Optional[str], controller: str) -> tuple:
-    """--params 'k_c,k_a' -> ('k_c', 'k_a'), checked against the controller's tunable gains."""
-    if controller not in TUNABLE:
-        raise ValueError(f"unknown controller {controller!r}; known: {', '.join(TUNABLE)}")
-    if spec is None:
-        return DEFAULT_TUNED[controller]
-    names = [s.strip() for s in spec.split(",") if s.strip()]
-    if not names:
-        raise ValueError("--params is empty")
-    for n in names:
-        if n not in PARAM_NAMES:
-            raise ValueError(f"--params: unknown parameter {n!r}; tunable for {controller}: {', '.join(TUNABLE[controller])}")
-        if n not in TUNABLE[controller]:
-            other = [c for c, g in TUNABLE.items() if n in g]
-            why = f"a gain of {other[0]}" if other else "not a gain"
-            raise ValueError(f"--params: {n} is {why}, not tunable for {controller}; "
-                             f"tunable: {', '.join(TUNABLE[controller])}")
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise ValueError(f"--params: {dup[0]} is given twice")
-    return tuple(names)
-
-
-def _check_args(args):
-    if args.steps < 0:
-        raise ValueError(f"--steps must be >= 0, got {args.steps}")
-    if not (math.isfinite(args.lr) and args.lr > 0):
-        raise ValueError(f"--lr must be a positive number, got {args.lr}")
-    if args.robust is not None and args.robust < 1:
-        raise ValueError(f"--robust must be >= 1, got {args.robust}")
-    if args.worst not in FLAVOURS:
-        raise ValueError(f"--worst must be one of {', '.join(FLAVOURS)}, got {args.worst!r}")
-    if args.worst != "mean" and args.robust is None:
-        raise ValueError(f"--worst {args.worst} needs --robust N (a batch of plants)")
-    if getattr(args, "grad", "auto") not in ("auto",) + GRAD_MODES:
-        raise ValueError(f"--grad must be auto, reverse or forward, got {args.grad!r}")
-
-
-def grad_mode(choice: str, robust: Optional[int]) -> str:
-    """--grad auto: forward mode for one rollout (measured 2.5x a rollout against 14.6x for
-    checkpointed reverse mode, 20 s circle, 2-core CPU), reverse mode for a batch of plants."""
-    if choice != "auto":
-        return choice
-    return "forward" if robust is None else "reverse"
-
-
-def gains_file(cfg: Config, p: Params, names: Sequence[str]) -> dict:
-    """gains.json: the controller's gains and every value that differs from the defaults.
-
-    Loadable by ``ukjax simulate --gains`` (params.load_gains); the non-default plant or
-    initial-state values (from --set or --gains) are included so simulate runs the same plant.
-    """
-    traj = cfg.trajectory if isinstance(cfg.trajectory, str) else cfg.trajectory.name
-    ref = default_params(traj)
-    keep = {f: float(v) for f, v in p._asdict().items()
-            if f in TUNABLE[cfg.controller] or float(v) != float(getattr(ref, f))}
-    return {"controller": cfg.controller, "trajectory": traj, "params": keep,
-            "tuned": list(names), "T": cfg.n_steps * cfg.step, "dt": cfg.step}
-
-
-def history_csv(hist: History, names: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["step", "objective", *names, "grad_norm", "skipped", "diverged", "time_s", "note"])
-    for i in range(len(hist.step)):
-        w.writerow([int(hist.step[i]), repr(float(hist.objective[i])),
-                    *(repr(float(v)) for v in hist.theta[i]), repr(float(hist.grad_norm[i])),
-                    int(bool(hist.skipped[i])), int(hist.diverged[i]), f"{hist.time_s[i]:.3f}", hist.note[i]])
-    return buf.getvalue()
-
-
-def run_tune_cli(args) -> dict:
-    """``ukjax tune``: check everything, tune, then write gains.json, history.csv, loss.png,
-    compare.png, summary.json and run.json (settings) into args.out. Returns the summary."""
-    from .app import files, plots
-    from .cli import default_dt, resolve_params
-
-    _check_args(args)
-    names = parse_names(args.params, args.controller)
-    cfg = Config(trajectory=args.trajectory, controller=args.controller, T=args.T,
-                 dt=default_dt(args.trajectory, args.dt), remat_every=REMAT_EVERY)
-    base = resolve_params(args.trajectory, args.controller, args.gains, args.set)
-    for n in names:
-        if not getattr(base, n) > 0:
-            raise ValueError(f"cannot tune {n} from {getattr(base, n)}: gains are tuned in log space, start it > 0")
-    files.check_writable(args.out)
-
-    mode = grad_mode(getattr(args, "grad", "auto"), args.robust)
-    key = jax.random.PRNGKey(args.seed)
-    dist = PlantDistribution()
-    held_out = sample_plants(jax.random.fold_in(key, 1), base, N_HELD_OUT, dist)
-    plants = None if args.robust is None else sample_plants(jax.random.fold_in(key, 0), base, args.robust, dist)
-
-    before = evaluate(cfg, base, held_out)
-    bar = _progress(args.steps)
-    try:
-        res = tune(cfg, base, names, args.steps, args.lr, plants, args.worst, mode=mode,
-                   progress=(lambda k, J: bar.set_postfix_str(f"J={J:.4g}", refresh=False) or bar.update(1)) if bar else None)
-    finally:
-        if bar is not None:
-            bar.close()
-    if res.best_step == 0:
-        p_after = base  # exactly the starting point (no exp(log(x)) round trip)
-    else:
-        p_after = with_gains(base, names, [float(v) for v in res.theta])
-    after = evaluate(cfg, p_after, held_out) if res.best_step else before
-    theta0 = np.asarray([getattr(base, n) for n in names], float)
-    if plants is None:
-        grad = res.grad0 / theta0  # dJ/dtheta = (dJ/du) / theta on the nominal plant
-    else:
-        grad = objective_gradient(cfg, base, names)
-
-    summary = {
-        "before": {"nominal": before[0], "held_out": before[2]},
-        "after": {"nominal": after[0], "held_out": after[2]},
-        "gradient": {n: float(g) for n, g in zip(names, grad)},
-        "objective": describe(Weights()),
-    }
-    run = {"trajectory": args.trajectory, "controller": args.controller, "tuned": list(names),
-           "T": cfg.n_steps * cfg.step, "dt": cfg.step, "dtype": "float32" if args.x32 else "float64",
-           "steps": args.steps, "steps_run": int(res.history.step[-1]), "lr": args.lr,
-           "robust": args.robust, "worst": args.worst if args.robust else None, "seed": args.seed,
-           "gradient_mode": mode, "best_step": res.best_step, "stop_reason": res.stop_reason,
-           "skipped_steps": int(np.sum(res.history.skipped)),
-           "optimizer": f"optax.apply_if_finite(chain(clip_by_global_norm({CLIP_NORM}), adam(lr)), "
-                        f"max_consecutive_errors={MAX_BAD_STEPS}) on log(gains)",
-           "remat_every": cfg.remat_every, "plant_distribution": dist._asdict(), "sampled": list(SAMPLED),
-           "held_out": N_HELD_OUT, "cvar_fraction": CVAR_FRACTION,
-           "start": {n: float(v) for n, v in zip(names, theta0)},
-           "seconds": float(res.history.time_s[-1])}
-
-    run["dt_check"] = dt_check(cfg, base, p_after)
-    # not part of J (RMS voltages hide short spikes): the peak wheel voltage on the nominal plant,
-    # from the recorded grid (every RECORD_EVERY steps)
-    run["U_peak"] = {name: float(np.max(np.abs(r[1]["U"]))) if r[1] is not None else None
-                     for name, r in (("before", before), ("after", after))}
-
-    files.ensure_dir(args.out)
-    out = lambda name: os.path.join(args.out, name)  # noqa: E731
-    files.write_text(out("history.csv"), history_csv(res.history, names))
-    what = f"{args.controller} on the {args.trajectory}" + (f", {args.robust} plants ({args.worst})" if plants is not None else "")
-    files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
-                                             res.best_step, title=f"tuning {what}"), out("loss.png"))
-    files.save_figure(plots.tune_compare_figure(before[1], after[1], before[0], after[0],
-                                                title=f"{what}: before and after tuning"), out("compare.png"))
-    files.write_json(out("run.json"), run)
-    files.write_json(out("gains.json"), gains_file(cfg, p_after, names))
-    files.write_json(out("summary.json"), summary)
-    b, a = summary["before"], summary["after"]
-    print(f"objective nominal {b['nominal']['objective']:.5g} -> {a['nominal']['objective']:.5g}, "
-          f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
-          f"(best step {res.best_step} of {run['steps_run']}); wrote {out('gains.json')}")
-    rel = run["dt_check"]["after"]["rel_diff"]
-    if rel > DT_CHECK_TOL:
-        print(f"ukjax tune: warning: the tuned objective changes by {100 * rel:.2g}% when dt is halved: "
-              f"the gains are close to what RK4 at dt = {cfg.step:g} s can resolve (see run.json)", file=sys.stderr)
-    if res.stop_reason:
-        print(f"ukjax tune: {res.stop_reason}", file=sys.stderr)
-        if res.best_step == 0:
-            raise SystemExit(1)  # nothing usable came out of the run
-    return summary
-
-
-DT_CHECK_TOL = 0.01
+    return Evaluation(res.metrics, res.record, evaluate_batch(cfg0, held_out._replace(**gains)))
 
 
 def dt_check(cfg: Config, before: Params, after: Params) -> dict:
     """Nominal objective at dt and at dt / 2, before and after: a resolution check of the gains.
 
     Tuning rewards high loop gain; near the limit of what RK4 resolves (the boundary layer of
-    tau3, NOTES.md) J starts to depend on the step itself.
+    tau3, NOTES.md) J starts to depend on the step itself. rel_diff above DT_CHECK_TOL is suspect.
     """
     out = {}
     full = _nominal_cfg(cfg)  # as evaluate: compiled once
@@ -549,63 +448,114 @@ def dt_check(cfg: Config, before: Params, after: Params) -> dict:
     return out
 
 
-def _progress(steps):
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=steps + 1, desc="tune", unit="step", disable=None, leave=False)
+# --- settings and the whole job ---
+
+def tuned_names(names: Optional[Sequence[str]], controller: str) -> tuple:
+    """The gains to tune, checked against the controller's tunable gains (None: DEFAULT_TUNED).
+
+    Raises:
+      SettingError naming ``names``; ValueError for an unknown controller.
+    """
+    if controller not in TUNABLE:
+        raise ValueError(f"unknown controller {controller!r}; known: {', '.join(TUNABLE)}")
+    if names is None:
+        return DEFAULT_TUNED[controller]
+    names = list(names)
+    if not names:
+        raise SettingError("{names} is empty")
+    known = ", ".join(TUNABLE[controller])
+    for n in names:
+        if n not in PARAM_NAMES:
+            raise SettingError("{names}: unknown parameter {n!r}; tunable for {c}: {known}", n=n, c=controller, known=known)
+        if n not in TUNABLE[controller]:
+            other = [c for c, g in TUNABLE.items() if n in g]
+            why = f"a gain of {other[0]}" if other else "not a gain"
+            raise SettingError("{names}: {n} is {why}, not tunable for {c}; tunable: {known}",
+                               n=n, why=why, c=controller, known=known)
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SettingError("{names}: {n} is given twice", n=dup[0])
+    return tuple(names)
 
 
-# --- tuned ARC vs tuned PID (README table and figure) ---
-
-COMPARE_KEYS = ("objective", "e_rms", "e_ss_rms", "e_max", "U_A_rms", "U_B_rms", "U_C_rms", "alpha_max")
-
-
-def comparison_rows(run_dirs: Sequence[str]) -> list:
-    """(label, nominal metrics, held-out metrics) for each tune output folder: its untuned
-    start ('before') and its result ('after'); a start shared by several runs is listed once."""
-    import json
-    rows, seen = [], set()
-    for d in run_dirs:
-        with open(os.path.join(d, "summary.json"), encoding="utf-8") as f:
-            s = json.load(f)
-        with open(os.path.join(d, "run.json"), encoding="utf-8") as f:
-            r = json.load(f)
-        what = f"{r['trajectory']} {r['controller'].upper()}"
-        robust = f", robust {r['robust']} {r['worst']}" if r.get("robust") else ""
-        key = (r["trajectory"], r["controller"], json.dumps(s["before"]["nominal"], sort_keys=True))
-        if key not in seen:
-            seen.add(key)
-            rows.append((f"{what} default", s["before"]["nominal"], s["before"]["held_out"]))
-        rows.append((f"{what} tuned{robust}", s["after"]["nominal"], s["after"]["held_out"]))
-    return rows
+def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str, mode: str) -> None:
+    """Raise SettingError for a tuning setting out of range (see tune_and_evaluate)."""
+    if steps < 0:
+        raise SettingError("{steps} must be >= 0, got {v}", v=steps)
+    if not (math.isfinite(lr) and lr > 0):
+        raise SettingError("{lr} must be a positive number, got {v}", v=lr)
+    if n_plants is not None and n_plants < 1:
+        raise SettingError("{n_plants} must be >= 1, got {v}", v=n_plants)
+    if flavour not in FLAVOURS:
+        raise SettingError("{flavour} must be one of " + ", ".join(FLAVOURS) + ", got {v!r}", v=flavour)
+    if flavour != "mean" and n_plants is None:
+        raise SettingError("{flavour} {v} needs {n_plants} (a batch of plants)", v=flavour)
+    if mode not in ("auto",) + GRAD_MODES:
+        raise SettingError("{mode} must be auto, reverse or forward, got {v!r}", v=mode)
 
 
-def comparison_markdown(rows) -> str:
-    """A markdown table of comparison_rows (nominal plant; last column: held-out mean J)."""
-    head = ["run", "J", "e RMS [m]", "e_ss RMS [m]", "e_max [m]", "U_A [V]", "U_B [V]", "U_C [V]",
-            "alpha_max", "J held-out"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    fmt = lambda v: f"{v:.4g}" if abs(v) >= 1e-2 or v == 0 else f"{v:.2e}"  # noqa: E731
-    for label, m, h in rows:
-        lines.append("| " + " | ".join([label] + [fmt(m[k]) for k in COMPARE_KEYS] + [fmt(h["objective"])]) + " |")
-    return "\n".join(lines) + "\n"
+def grad_mode(choice: str, n_plants: Optional[int]) -> str:
+    """'auto': forward mode for one rollout (measured 2.5x a rollout against 14.6x for
+    checkpointed reverse mode, 20 s circle, 2-core CPU), reverse mode for a batch of plants."""
+    if choice != "auto":
+        return choice
+    return "forward" if n_plants is None else "reverse"
 
 
-def write_comparison(run_dirs: Sequence[str], out: str) -> str:
-    """comparison.md and comparison.png in ``out`` from several tune output folders."""
-    from .app import files, plots
-    rows = comparison_rows(run_dirs)
-    files.ensure_dir(out)
-    md = comparison_markdown(rows)
-    files.write_text(os.path.join(out, "comparison.md"), md)
-    files.save_figure(plots.tune_comparison_figure([(lbl, m) for lbl, m, _ in rows]),
-                      os.path.join(out, "comparison.png"))
-    return md
+class TuneReport(NamedTuple):
+    """What ``tune_and_evaluate`` returns: the tuned Params and everything measured about them."""
+    names: tuple                # the tuned gains
+    base: Params                # the start (the nominal plant)
+    params: Params              # the result: base with the best gains (base itself if none better)
+    result: TuneResult          # the optimiser's history
+    before: Evaluation          # base on the nominal and held-out plants
+    after: Evaluation           # params likewise (before itself when nothing improved)
+    gradient: np.ndarray        # dJ/d(gain) at base on the nominal plant, natural units
+    dt_check: dict              # see dt_check
+    mode: str                   # the gradient mode used
+    n_plants: Optional[int]     # training plants (None: the nominal plant)
+    dist: PlantDistribution
 
 
-if __name__ == "__main__":  # python -m ukjax.tune OUT RUN_DIR... (the README's comparison)
-    if len(sys.argv) < 3:
-        sys.exit("usage: python -m ukjax.tune OUT_DIR TUNE_RUN_DIR...")
-    print(write_comparison(sys.argv[2:], sys.argv[1]), end="")
+def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] = None, steps: int = 100,
+                      lr: float = 0.05, n_plants: Optional[int] = None, flavour: str = "mean",
+                      mode: str = "auto", seed: int = 0, dist: PlantDistribution = PlantDistribution(),
+                      progress: Optional[Callable[[int, float], None]] = None) -> TuneReport:
+    """The whole tuning job of ``ukjax tune``: sample plants, evaluate, tune, evaluate, check.
+
+    Args:
+      cfg: Config; base: the starting Params (nominal plant); names: gains to tune (None:
+        DEFAULT_TUNED of the controller); steps, lr: see tune; n_plants: None (tune on the
+        nominal plant) or the size of the robust training batch; flavour: its reduction;
+      mode: 'auto' (see grad_mode), 'reverse' or 'forward'; seed: PRNG seed of the plants;
+      dist: the plant distribution; progress: optional callback(step, loss).
+    Returns:
+      TuneReport.
+    Raises:
+      SettingError (a setting out of range), ValueError (gains not > 0, t_s >= T).
+    """
+    check_settings(steps, lr, n_plants, flavour, mode)
+    names = tuned_names(names, cfg.controller)
+    check_run(cfg, base)
+    cfg = with_hardware(cfg, base)
+    check_start(base, names)
+    mode = grad_mode(mode, n_plants)
+    key = jax.random.PRNGKey(seed)
+    held_out = sample_plants(jax.random.fold_in(key, 1), base, N_HELD_OUT, dist)
+    plants = None if n_plants is None else sample_plants(jax.random.fold_in(key, 0), base, n_plants, dist)
+
+    before = evaluate(cfg, base, held_out)
+    res = tune(cfg, base, names, steps, lr, plants, flavour, progress=progress, mode=mode)
+    if res.best_step == 0:
+        p_after = base  # exactly the starting point (no exp(log(x)) round trip)
+    else:
+        p_after = with_gains(base, names, [float(v) for v in res.theta])
+    after = evaluate(cfg, p_after, held_out) if res.best_step else before
+    theta0 = np.asarray([getattr(base, n) for n in names], float)
+    if plants is None:
+        grad = res.grad0 / theta0  # dJ/dtheta = (dJ/du) / theta on the nominal plant
+    else:
+        grad = objective_gradient(cfg, base, names)
+    return TuneReport(names, base, p_after, res, before, after, np.asarray(grad), dt_check(cfg, base, p_after),
+                      mode, n_plants, dist)
+

@@ -1,0 +1,256 @@
+"""The ``tune`` command: flags -> ukjax.tune.tune_and_evaluate -> gains.json, history.csv,
+loss.png, compare.png, summary.json, run.json; the progress bar; the comparison table of several
+tune runs (``python -m ukjax.app.tune OUT RUN_DIR...``)."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import sys
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .. import tune as core
+from ..objective import Weights, describe
+from ..params import Params, default_params
+from ..sim import Config, check_run
+from . import files, messages, plots
+from .common import resolve_hardware, resolve_run
+from .report import hardware_dict
+
+CMD = "tune"
+#: the flag of each tune_and_evaluate argument, for core messages (SettingError)
+FLAGS = {"steps": "--steps", "lr": "--lr", "n_plants": "--robust", "flavour": "--worst",
+         "mode": "--grad", "names": "--params"}
+
+
+def parse_params(spec: Optional[str]) -> Optional[tuple]:
+    """--params 'k_c, k_a' -> ('k_c', 'k_a'); None stays None (the controller's default gains)."""
+    if spec is None:
+        return None
+    return tuple(s.strip() for s in spec.split(",") if s.strip())
+
+
+def _flagged(err: core.SettingError) -> ValueError:
+    return ValueError(err.render(FLAGS))
+
+
+def gains_file(cfg: Config, p: Params, names: Sequence[str]) -> dict:
+    """gains.json: the controller's gains and every value that differs from the defaults.
+
+    Loadable by ``ukjax simulate --gains``; the non-default plant or initial-state values (from
+    --set or --gains) are included so simulate runs the same plant.
+    """
+    traj = cfg.trajectory_name
+    ref = default_params(traj)
+    keep = {f: float(v) for f, v in p._asdict().items()
+            if f in core.TUNABLE[cfg.controller] or float(v) != float(getattr(ref, f))}
+    return {"controller": cfg.controller, "trajectory": traj, "params": keep,
+            "tuned": list(names), "T": cfg.n_steps * cfg.step, "dt": cfg.step, "hardware": hardware_dict(cfg)}
+
+
+def history_csv(hist: core.History, names: Sequence[str]) -> str:
+    """history.csv: one row per evaluated step (diverged: training rollouts left out of the loss)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["step", "objective", *names, "grad_norm", "skipped", "diverged", "time_s", "note"])
+    for i in range(len(hist.step)):
+        w.writerow([int(hist.step[i]), repr(float(hist.objective[i])),
+                    *(repr(float(v)) for v in hist.theta[i]), repr(float(hist.grad_norm[i])),
+                    int(bool(hist.skipped[i])), int(hist.diverged[i]), f"{hist.time_s[i]:.3f}", hist.note[i]])
+    return buf.getvalue()
+
+
+def summary_dict(rep: core.TuneReport) -> dict:
+    """summary.json: before/after metrics, the gradient at the start, the objective, and the
+    training rollouts left out of the loss per step (diverged)."""
+    h = rep.result.history
+    return {
+        "before": {"nominal": rep.before.nominal, "held_out": rep.before.held_out},
+        "after": {"nominal": rep.after.nominal, "held_out": rep.after.held_out},
+        "gradient": {n: float(g) for n, g in zip(rep.names, rep.gradient)},
+        "objective": describe(Weights()),
+        "diverged": {"plants": rep.n_plants or 1, "per_step": [int(d) for d in h.diverged],
+                     "steps_with_diverged": int(np.sum(np.asarray(h.diverged) > 0))},
+    }
+
+
+def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float, worst: str, seed: int) -> dict:
+    """run.json: the settings and how the run went."""
+    res = rep.result
+    theta0 = [float(getattr(rep.base, n)) for n in rep.names]
+    run = {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "tuned": list(rep.names),
+           "T": cfg.n_steps * cfg.step, "dt": cfg.step, "dtype": "float32" if x32 else "float64",
+           "steps": steps, "steps_run": int(res.history.step[-1]), "lr": lr,
+           "robust": rep.n_plants, "worst": worst if rep.n_plants else None, "seed": seed,
+           "gradient_mode": rep.mode, "best_step": res.best_step, "stop_reason": res.stop_reason,
+           "skipped_steps": int(np.sum(res.history.skipped)),
+           "optimizer": f"optax.apply_if_finite(chain(clip_by_global_norm({core.CLIP_NORM}), adam(lr)), "
+                        f"max_consecutive_errors={core.MAX_BAD_STEPS}) on log(gains)",
+           "remat_every": cfg.remat_every, "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
+           "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
+           "start": {n: v for n, v in zip(rep.names, theta0)},
+           "seconds": float(res.history.time_s[-1]), "hardware": hardware_dict(cfg)}
+    run["dt_check"] = rep.dt_check
+    # not part of J (RMS voltages hide short spikes): the peak wheel voltage on the nominal plant,
+    # from the recorded grid (every RECORD_EVERY steps)
+    run["U_peak"] = {name: float(np.max(np.abs(ev.record["U"]))) if ev.record is not None else None
+                     for name, ev in (("before", rep.before), ("after", rep.after))}
+    return run
+
+
+class _Bar:
+    """A tqdm bar on stderr, only when stderr is a terminal (and tqdm is installed)."""
+
+    def __init__(self, total: int):
+        self.bar = None
+        if sys.stderr.isatty():
+            try:
+                from tqdm import tqdm
+            except ImportError:  # pragma: no cover
+                return
+            self.bar = tqdm(total=total, desc=CMD, unit="step", leave=False, file=sys.stderr)
+
+    def __call__(self, k: int, loss: float) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"J={loss:.4g}", refresh=False)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
+        params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
+        control_period=None, delay=None, saturation=None, anti_windup=None):
+    """``ukjax tune``: check everything, tune, write the outputs into ``out``.
+
+    The arguments are the parsed flags (controller None: the gains file's, else arc; dt None:
+    the trajectory's default; the hardware settings None: the gains file's, else the defaults,
+    common.resolve_hardware). gains.json records the hardware it was tuned under.
+
+    Returns None, or 1 when tuning stopped before any usable step (nothing was tuned).
+    Raises ValueError/OSError (one line) for bad input, before anything is written.
+    """
+    try:
+        core.check_settings(steps, lr, robust, worst, grad)
+    except core.SettingError as err:
+        raise _flagged(err) from None
+    ctrl, base = resolve_run(CMD, trajectory, controller, gains, set)
+    try:
+        names = core.tuned_names(parse_params(params), ctrl)
+    except core.SettingError as err:
+        raise _flagged(err) from None
+    hw = resolve_hardware(gains, control_period=control_period, delay=delay, saturation=saturation,
+                          anti_windup=anti_windup)
+    cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, remat_every=core.REMAT_EVERY, **hw)
+    check_run(cfg, base)
+    core.check_start(base, names)
+    files.check_writable(out)
+
+    bar = _Bar(steps + 1)
+    try:
+        rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=bar)
+    finally:
+        bar.close()
+
+    res = rep.result
+    run_info = run_dict(rep, cfg, x32, steps, lr, worst, seed)
+    files.ensure_dir(out)
+    path = lambda name: os.path.join(out, name)  # noqa: E731
+    files.write_text(path("history.csv"), history_csv(res.history, names))
+    what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
+    files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
+                                             res.best_step, title=f"tuning {what}"), path("loss.png"))
+    files.save_figure(plots.tune_compare_figure(rep.before.record, rep.after.record, rep.before.nominal,
+                                                rep.after.nominal, title=f"{what}: before and after tuning"),
+                      path("compare.png"))
+    files.write_json(path("run.json"), run_info)
+    files.write_json(path("gains.json"), gains_file(cfg, rep.params, names))
+    summary = summary_dict(rep)
+    files.write_json(path("summary.json"), summary)
+    b, a = summary["before"], summary["after"]
+    print(f"objective nominal {b['nominal']['objective']:.5g} -> {a['nominal']['objective']:.5g}, "
+          f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
+          f"(best step {res.best_step} of {run_info['steps_run']}); wrote {path('gains.json')}")
+    n_div = summary["diverged"]["steps_with_diverged"]
+    if n_div:
+        messages.warn(CMD, f"in {n_div} of {len(res.history.step)} steps some training rollouts diverged and "
+                           f"were left out of the loss (the diverged column of history.csv)")
+    rel = rep.dt_check["after"]["rel_diff"]
+    if rel > core.DT_CHECK_TOL:
+        messages.warn(CMD, f"the tuned objective changes by {100 * rel:.2g}% when dt is halved: the gains are "
+                           f"close to what RK4 at dt = {cfg.step:g} s can resolve (see run.json)")
+    if res.stop_reason:
+        messages.warn(CMD, f"{res.stop_reason} (see the note column of history.csv)")
+        if res.best_step == 0:
+            return 1  # nothing usable came out of the run
+    return None
+
+
+# --- tuned ARC vs tuned PID (README table and figure) ---
+
+COMPARE_KEYS = ("objective", "e_rms", "e_ss_rms", "e_max", "U_A_rms", "U_B_rms", "U_C_rms", "alpha_max")
+
+
+def _read_json(path: str):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except OSError as err:
+        raise OSError(f"cannot read {path!r}: {err.strerror or err}") from None
+    except ValueError as err:
+        raise ValueError(f"{path!r} is not valid JSON: {str(err).splitlines()[0]}") from None
+
+
+def comparison_rows_from(runs) -> list:
+    """(label, nominal metrics, held-out metrics) for each (summary, run) pair of tune outputs:
+    its untuned start ('before') and its result ('after'); a start shared by several runs is
+    listed once."""
+    rows, seen = [], set()
+    for s, r in runs:
+        what = f"{r['trajectory']} {r['controller'].upper()}"
+        robust = f", robust {r['robust']} {r['worst']}" if r.get("robust") else ""
+        key = (r["trajectory"], r["controller"], json.dumps(s["before"]["nominal"], sort_keys=True))
+        if key not in seen:
+            seen.add(key)
+            rows.append((f"{what} default", s["before"]["nominal"], s["before"]["held_out"]))
+        rows.append((f"{what} tuned{robust}", s["after"]["nominal"], s["after"]["held_out"]))
+    return rows
+
+
+def comparison_rows(run_dirs: Sequence[str]) -> list:
+    """comparison_rows_from the summary.json and run.json of each tune output folder."""
+    return comparison_rows_from([(_read_json(os.path.join(d, "summary.json")), _read_json(os.path.join(d, "run.json")))
+                                 for d in run_dirs])
+
+
+def comparison_markdown(rows) -> str:
+    """A markdown table of comparison rows (nominal plant; last column: held-out mean J)."""
+    head = ["run", "J", "e RMS [m]", "e_ss RMS [m]", "e_max [m]", "U_A [V]", "U_B [V]", "U_C [V]",
+            "alpha_max", "J held-out"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    fmt = lambda v: f"{v:.4g}" if abs(v) >= 1e-2 or v == 0 else f"{v:.2e}"  # noqa: E731
+    for label, m, h in rows:
+        lines.append("| " + " | ".join([label] + [fmt(m[k]) for k in COMPARE_KEYS] + [fmt(h["objective"])]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_comparison(run_dirs: Sequence[str], out: str) -> str:
+    """comparison.md and comparison.png in ``out`` from several tune output folders."""
+    rows = comparison_rows(run_dirs)
+    files.ensure_dir(out)
+    md = comparison_markdown(rows)
+    files.write_text(os.path.join(out, "comparison.md"), md)
+    files.save_figure(plots.tune_comparison_figure([(lbl, m) for lbl, m, _ in rows]),
+                      os.path.join(out, "comparison.png"))
+    return md
+
+
+if __name__ == "__main__":  # python -m ukjax.app.tune OUT RUN_DIR... (the README's comparison)
+    if len(sys.argv) < 3:
+        sys.exit("usage: python -m ukjax.app.tune OUT_DIR TUNE_RUN_DIR...")
+    print(write_comparison(sys.argv[2:], sys.argv[1]), end="")
