@@ -1,12 +1,14 @@
 """Reverse-mode gradients of the tuning objective (checkpointed scan, as `ukjax tune` takes them)
 against central differences in float64, for every tunable parameter of both controllers; also
-at exactly zero tracking error and across the eps boundary layer of tau3."""
+at exactly zero tracking error, across the eps boundary layer of tau3, and with a rollout of a
+robust batch that blows up (left out of the loss, gradient finite)."""
 import numpy as np
 import jax
 import jax.numpy as jnp
 import pytest
 
 from ukjax import control, tune
+from ukjax.objective import objective
 from ukjax.params import ARC_GAINS, PID_GAINS, default_params
 from ukjax.sim import Config, rollout
 from ukjax.trajectory import get as get_constraint
@@ -32,7 +34,7 @@ def _grad_and_cd(cfg, p0, names, rel=1e-4):
     for i in range(len(names)):
         pert[2 * i, i] += h[i]
         pert[2 * i + 1, i] -= h[i]
-    J = jax.jit(jax.vmap(lambda th: rollout(fcfg, tune.with_gains(p0, names, th))[0]["objective"]))(jnp.asarray(pert))
+    J = jax.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(p0, names, th))[0])))(jnp.asarray(pert))
     J = np.asarray(J)
     cd = (J[0::2] - J[1::2]) / (2 * h)
     return g, cd
@@ -113,7 +115,7 @@ def test_gradient_across_the_eps_boundary_layer():
     grad = jax.jit(jax.vmap(jax.grad(lambda th: loss(th, tune._as_arrays(base))[0])))
     g = np.asarray(grad(jnp.asarray(thetas)))
     fcfg = Config(T=1.0)
-    J = jax.jit(jax.vmap(lambda th: rollout(fcfg, tune.with_gains(base, names, th))[0]["objective"]))
+    J = jax.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(base, names, th))[0])))
     h = 1e-4 * np.abs(thetas)
     for i in range(len(eps)):
         pert = np.concatenate([thetas[i] + np.diag(h[i]), thetas[i] - np.diag(h[i])])
@@ -125,7 +127,7 @@ def test_gradient_across_the_eps_boundary_layer():
 def test_batched_gradient_is_mean_of_per_plant_gradients():
     """grad of the vmapped mean objective equals the mean of per-plant gradients (a loop)."""
     cfg = Config(T=0.3, remat_every=50)
-    base = default_params("circle")
+    base = default_params("circle", t_s=0.1)
     plants = tune.sample_plants(jax.random.PRNGKey(3), base, 3)
     names = ("k_c", "k_a", "Omega")
     loss = tune.objective_fn(cfg, names, batched=True, flavour="mean")
@@ -150,3 +152,24 @@ def test_forward_mode_train_step_equals_reverse_mode():
     np.testing.assert_allclose(np.asarray(out["forward"][3]), np.asarray(out["reverse"][3]), rtol=1e-9)
     assert float(out["forward"][2]) == pytest.approx(float(out["reverse"][2]), rel=1e-13)
     np.testing.assert_allclose(np.asarray(out["forward"][0]), np.asarray(out["reverse"][0]), rtol=1e-9)
+
+
+def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
+    """One plant of a batch of three starts 29 m off the path: the loop blows up between
+    t = 0.01 s and 0.05 s (measured) and the rollout is flagged diverged. The mean loss and its
+    reverse-mode gradient equal those of the batch without it, the gradient is finite, and the
+    aux counts it. (The other flavours mask the same way: test_tune's reduce_batch tests.)"""
+    cfg = Config(T=0.3, remat_every=100)
+    base = default_params("circle", t_s=0.1)
+    plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(4), base, 3))
+    plants = plants._replace(x0=plants.x0.at[1].set(30.0))
+    two = plants._replace(**{f: getattr(plants, f)[jnp.asarray([0, 2])] for f in tune.SAMPLED})
+    names = ("k_c", "k_a", "Omega", "eps")
+    theta = jnp.asarray([getattr(base, n) for n in names])
+    vg = jax.jit(jax.value_and_grad(tune.objective_fn(cfg, names, batched=True), has_aux=True))
+    (v3, n3), g3 = vg(theta, plants)
+    (v2, n2), g2 = vg(theta, two)
+    assert int(n3) == 1 and int(n2) == 0  # the runaway diverged, the others did not
+    assert np.all(np.isfinite(np.asarray(g3)))
+    assert float(v3) == pytest.approx(float(v2), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g3), np.asarray(g2), rtol=1e-10)

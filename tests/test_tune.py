@@ -1,6 +1,7 @@
-"""`ukjax tune`: argument checks, plant sampling, robust reductions, the optimiser loop (skipped
-non-finite steps), and end to end: outputs, lower objective, `simulate --gains` reproduces the
-"after" metrics, summary gradient vs central differences."""
+"""`ukjax tune`: argument checks, plant sampling, robust reductions (diverged plants left out),
+the optimiser loop (skipped non-finite steps), and end to end: outputs, lower objective,
+`simulate --gains` reproduces the "after" metrics, summary gradient vs central differences,
+diverged training rollouts counted in history.csv and summary.json."""
 import csv
 import json
 import os
@@ -11,8 +12,10 @@ import jax.numpy as jnp
 import pytest
 
 from ukjax import cli, tune
+from ukjax.app import tune as app_tune
+from ukjax.app.common import read_gains
 from ukjax.objective import Weights, objective
-from ukjax.params import PID_GAINS, default_params, load_gains
+from ukjax.params import PID_GAINS, default_params
 from ukjax.sim import METRIC_NAMES, Config, simulate
 
 
@@ -36,14 +39,16 @@ def _run(argv, capsys):
     (["--lr", "nan"], "--lr must be a positive number"),
     (["--robust", "0"], "--robust must be >= 1"),
     (["--worst", "median", "--robust", "4"], "--worst must be one of"),
-    (["--worst", "cvar"], "needs --robust"),
+    (["--worst", "cvar"], "--worst cvar needs --robust"),
+    (["--grad", "sideways"], "--grad must be auto, reverse or forward"),
     (["--controller", "lqr"], "unknown controller"),
     (["--set", "lam=0", "--params", "lam"], "cannot tune lam from 0.0"),
     (["--set", "k_c=-1"], "k_c must be > 0"),
+    (["--set", "t_s=0.1"], "t_s must be smaller than T"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, extra, msg):
     out = tmp_path / "run"
-    rc, _, err = _run(["tune", "--T", "0.1", "--steps", "1", "--out", str(out), *extra], capsys)
+    rc, _, err = _run(["tune", "--T", "0.1", "--set", "t_s=0.05", "--steps", "1", "--out", str(out), *extra], capsys)
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and msg in err, err
     assert "Traceback" not in err
@@ -53,15 +58,32 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, extra, msg)
 def test_gains_file_for_the_other_controller(tmp_path, capsys):
     f = tmp_path / "g.json"
     f.write_text(json.dumps({"controller": "pid", "params": {"Kp": 100.0}}))
-    rc, _, err = _run(["tune", "--gains", str(f), "--steps", "0", "--out", str(tmp_path / "o")], capsys)
-    assert rc == 2 and "is for controller 'pid', not 'arc'" in err
+    rc, _, err = _run(["tune", "--controller", "arc", "--gains", str(f), "--steps", "0",
+                       "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "is for controller 'pid', but --controller is 'arc'" in err
     assert not (tmp_path / "o").exists()
 
 
-def test_parse_names_defaults():
-    assert tune.parse_names(None, "arc") == ("Omega", "k_c", "eps", "k_a", "k_b", "lam")
-    assert tune.parse_names(None, "pid") == PID_GAINS
-    assert tune.parse_names(" k_a , alpha0", "arc") == ("k_a", "alpha0")
+def test_gains_file_controller_is_used_without_controller(tmp_path, capsys):
+    """controller=None (no --controller): the gains file's controller, here pid, is tuned."""
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps({"controller": "pid", "params": {"Kp": 100.0, "t_s": 0.2}}))
+    out = tmp_path / "o"
+    assert app_tune.run(str(out), controller=None, gains=str(f), T=0.3, steps=0) is None
+    run = _load(str(out), "run.json")
+    assert run["controller"] == "pid" and run["tuned"] == list(PID_GAINS) and run["start"]["Kp"] == 100.0
+    assert _load(str(out), "gains.json")["controller"] == "pid"
+
+
+def test_tuned_names_defaults_and_params_parsing():
+    assert tune.tuned_names(None, "arc") == ("Omega", "k_c", "eps", "k_a", "k_b", "lam")
+    assert tune.tuned_names(None, "pid") == PID_GAINS
+    assert tune.tuned_names(app_tune.parse_params(" k_a , alpha0"), "arc") == ("k_a", "alpha0")
+    # the core names its own argument, the shell its flag
+    with pytest.raises(tune.SettingError, match=r"^names: k_c is given twice$"):
+        tune.tuned_names(("k_c", "k_c"), "arc")
+    with pytest.raises(tune.SettingError, match=r"^n_plants must be >= 1, got 0$"):
+        tune.check_settings(1, 0.1, 0, "mean", "auto")
 
 
 # --- pieces ---
@@ -89,6 +111,29 @@ def test_reduce_batch_against_numpy():
     assert float(tune.reduce_batch(jnp.asarray(J), "mean")) == pytest.approx(J.mean(), rel=1e-12)
     assert float(tune.reduce_batch(jnp.asarray(J), "max")) == pytest.approx(J.max(), rel=1e-12)
     assert float(tune.reduce_batch(jnp.asarray(J), "cvar")) == pytest.approx(np.sort(J)[-k:].mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize("flavour", tune.FLAVOURS)
+def test_reduce_batch_leaves_plants_out(flavour):
+    """Left-out plants (here with J = inf, nan and a huge finite value) change neither the value
+    nor, through a NaN, the gradient; none kept gives NaN with a finite gradient."""
+    rng = np.random.default_rng(2)
+    J = rng.gamma(2.0, size=23)
+    keep = np.ones(23, bool)
+    keep[[3, 7, 11]] = False
+    Jb = J.copy()
+    Jb[[3, 7, 11]] = [np.inf, np.nan, 1e300]
+    kept = J[keep]
+    k = int(np.ceil(tune.CVAR_FRACTION * kept.size))
+    want = {"mean": kept.mean(), "max": kept.max(), "cvar": np.sort(kept)[-k:].mean()}[flavour]
+    f = lambda x: tune.reduce_batch(x, flavour, jnp.asarray(keep))  # noqa: E731
+    assert float(f(jnp.asarray(Jb))) == pytest.approx(want, rel=1e-12)
+    g = np.asarray(jax.grad(f)(jnp.asarray(Jb)))
+    assert np.all(np.isfinite(g)) and np.all(g[~keep] == 0)
+    assert g.sum() == pytest.approx(1.0, rel=1e-12)  # every flavour is an average of kept entries
+    none = lambda x: tune.reduce_batch(x, flavour, jnp.zeros(23, bool))  # noqa: E731
+    assert np.isnan(float(none(jnp.asarray(Jb))))
+    assert np.all(np.asarray(jax.grad(none)(jnp.asarray(Jb))) == 0)
 
 
 def _toy_step(flag=None):
@@ -154,13 +199,14 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
     """ARC on the circle: outputs, a lower objective, and `ukjax simulate --gains` gives the
     summary's "after" nominal metrics."""
     out = str(tmp_path / "arc")
-    rc, stdout, err = _run(["tune", "--T", "1", "--steps", "4", "--lr", "0.05", "--params", "k_c,lam,eps",
-                            "--out", out], capsys)
+    rc, stdout, err = _run(["tune", "--T", "1", "--set", "t_s=0.5", "--steps", "4", "--lr", "0.05",
+                            "--params", "k_c,lam,eps", "--out", out], capsys)
     assert rc == 0, err
     for f in ("gains.json", "history.csv", "loss.png", "compare.png", "summary.json", "run.json"):
         assert os.path.getsize(os.path.join(out, f)) > 0, f
     s = _load(out, "summary.json")
-    assert set(s) == {"before", "after", "gradient", "objective"}
+    assert set(s) == {"before", "after", "gradient", "objective", "diverged"}
+    assert s["diverged"] == {"plants": 1, "per_step": [0] * 5, "steps_with_diverged": 0}
     keys = set(METRIC_NAMES) | {"objective"}
     for when in ("before", "after"):
         assert set(s[when]) == {"nominal", "held_out"}
@@ -171,19 +217,17 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
     assert s["after"]["nominal"]["objective"] < s["before"]["nominal"]["objective"]
     assert s["after"]["held_out"]["objective"] < s["before"]["held_out"]["objective"]
     # before = the untouched defaults, as simulate computes them; objective = objective(metrics)
-    ref = simulate(Config(T=1.0, record_every=10), default_params("circle")).metrics
+    ref = simulate(Config(T=1.0, record_every=10), default_params("circle", t_s=0.5)).metrics
     for k in keys:
         assert s["before"]["nominal"][k] == pytest.approx(ref[k], rel=1e-12, abs=1e-15), k
     assert s["after"]["nominal"]["objective"] == pytest.approx(float(objective(s["after"]["nominal"])), rel=1e-12)
     # history: one row per evaluation, the tuned gains in columns
     rows = list(csv.DictReader(open(os.path.join(out, "history.csv"))))
-    assert len(rows) == 5 and {"step", "objective", "k_c", "lam", "eps", "grad_norm"} <= set(rows[0])
+    assert len(rows) == 5 and {"step", "objective", "k_c", "lam", "eps", "grad_norm", "diverged"} <= set(rows[0])
     assert float(rows[0]["objective"]) == pytest.approx(s["before"]["nominal"]["objective"], rel=1e-12)
     # gains.json loads for arc (not for pid) and simulate reproduces "after"
-    g = load_gains(os.path.join(out, "gains.json"), "arc")
-    assert g["k_c"] != default_params("circle").k_c
-    with pytest.raises(ValueError, match="not 'pid'"):
-        load_gains(os.path.join(out, "gains.json"), "pid")
+    ctrl, g = read_gains(os.path.join(out, "gains.json"))
+    assert ctrl == "arc" and g["k_c"] != default_params("circle").k_c and g["t_s"] == 0.5
     sim_out = str(tmp_path / "sim")
     rc, _, err = _run(["simulate", "--gains", os.path.join(out, "gains.json"), "--T", "1", "--out", sim_out], capsys)
     assert rc == 0, err
@@ -196,7 +240,7 @@ def test_steps_0_summary_and_gradient_vs_central_differences(tmp_path, capsys):
     """--steps 0 writes everything with after == before; the summary's gradient (natural units,
     nominal plant) matches central differences of simulate's objective. PID, with --set."""
     out = str(tmp_path / "pid0")
-    rc, _, err = _run(["tune", "--controller", "pid", "--T", "0.6", "--steps", "0", "--set", "dm=0.8",
+    rc, _, err = _run(["tune", "--controller", "pid", "--T", "0.6", "--steps", "0", "--set", "dm=0.8", "--set", "t_s=0.3",
                        "--out", out], capsys)
     assert rc == 0, err
     s = _load(out, "summary.json")
@@ -204,7 +248,7 @@ def test_steps_0_summary_and_gradient_vs_central_differences(tmp_path, capsys):
     g = _load(out, "gains.json")
     assert g["controller"] == "pid" and g["params"]["dm"] == 0.8  # --set values travel with the gains
     cfg = Config(controller="pid", T=0.6)
-    p0 = default_params("circle", dm=0.8)
+    p0 = default_params("circle", dm=0.8, t_s=0.3)
     for n in PID_GAINS:
         v = getattr(p0, n)
         h = 1e-4 * v
@@ -212,12 +256,18 @@ def test_steps_0_summary_and_gradient_vs_central_differences(tmp_path, capsys):
         Jm = simulate(cfg, p0._replace(**{n: v - h})).metrics["objective"]
         cd = (Jp - Jm) / (2 * h)
         assert s["gradient"][n] == pytest.approx(cd, rel=1e-6), n
+    # the README's comparison table from tune folders: a shared start is listed once
+    md = app_tune.write_comparison([out, out], str(tmp_path / "cmp"))
+    lines = md.splitlines()
+    assert len(lines) == 5 and lines[2].startswith("| circle PID default |")
+    assert [ln.split(" | ")[0] for ln in lines[3:]] == ["| circle PID tuned"] * 2
+    assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 0
 
 
 def test_robust_cvar_pid_on_the_square(tmp_path, capsys):
     """Robust mode: a batch of 4 plants, CVaR; PID on the square; the objective goes down."""
     out = str(tmp_path / "rob")
-    rc, _, err = _run(["tune", "--controller", "pid", "--trajectory", "square", "--T", "0.5", "--dt", "5e-4", "--steps", "3",
+    rc, _, err = _run(["tune", "--controller", "pid", "--trajectory", "square", "--T", "0.5", "--dt", "5e-4", "--steps", "3", "--set", "t_s=0.25",
                        "--lr", "0.1", "--robust", "4", "--worst", "cvar", "--seed", "3", "--out", out], capsys)
     assert rc == 0, err
     s, run = _load(out, "summary.json"), _load(out, "run.json")
@@ -229,5 +279,60 @@ def test_robust_cvar_pid_on_the_square(tmp_path, capsys):
     # robust training, but the summary's gradient is still the nominal plant's: compare with
     # the library's reverse-mode gradient there (independently checked in test_gradients.py)
     g = tune.objective_gradient(Config(trajectory="square", controller="pid", T=0.5, dt=5e-4),
-                                default_params("square"), PID_GAINS)
+                                default_params("square", t_s=0.25), PID_GAINS)
     np.testing.assert_allclose([s["gradient"][n] for n in PID_GAINS], g, rtol=1e-10)
+
+
+def test_diverged_training_plant_left_out_and_counted(tmp_path, capsys, monkeypatch):
+    """A training plant that diverges at once (it starts 1e5 m away) is left out of the robust
+    loss and counted per step in history.csv and summary.json; the others are still tuned."""
+    sample = tune.sample_plants
+
+    def with_a_runaway(key, base, n, dist=tune.PlantDistribution()):
+        p = sample(key, base, n, dist)
+        if n == 3:  # the training batch (the held-out batch has N_HELD_OUT plants)
+            p = p._replace(x0=p.x0.at[1].set(1e5))
+        return p
+
+    monkeypatch.setattr(tune, "sample_plants", with_a_runaway)
+    out = str(tmp_path / "div")
+    assert app_tune.run(out, T=0.5, set=["t_s=0.2"], params="k_c,lam", steps=2, lr=0.1, robust=3) is None
+    err = capsys.readouterr().err
+    assert "left out of the loss" in err
+    rows = list(csv.DictReader(open(os.path.join(out, "history.csv"))))
+    assert [int(r["diverged"]) for r in rows] == [1, 1, 1] and all(r["note"] == "" for r in rows)
+    s = _load(out, "summary.json")
+    assert s["diverged"] == {"plants": 3, "per_step": [1, 1, 1], "steps_with_diverged": 3}
+    # step 0's loss is the mean objective of the two other plants alone
+    keep = with_a_runaway(jax.random.fold_in(jax.random.PRNGKey(0), 0), default_params("circle", t_s=0.2), 3)
+    cfg = Config(T=0.5)
+    J = [simulate(cfg, default_params("circle", t_s=0.2)._replace(**{f: float(getattr(keep, f)[i]) for f in tune.SAMPLED}))
+         .metrics["objective"] for i in (0, 2)]
+    assert float(rows[0]["objective"]) == pytest.approx(np.mean(J), rel=1e-10)
+    # every row had the runaway: the best is the lowest loss among them, not the start
+    run = _load(out, "run.json")
+    assert run["best_step"] == int(np.argmin([float(r["objective"]) for r in rows])) > 0
+
+
+def test_all_training_plants_diverged_is_a_bad_step():
+    """Every plant of the batch left out: the loss is NaN, the step is skipped as 'diverged',
+    and at the starting gains tuning stops."""
+    base = default_params("circle", t_s=0.2)
+    plants = tune.sample_plants(jax.random.PRNGKey(1), base, 2)
+    plants = plants._replace(x0=jnp.full((2,), 1e5))
+    res = tune.tune(Config(T=0.5), base, ("k_c", "lam"), steps=3, plants=plants)
+    assert len(res.history.step) == 1 and res.history.note[0] == "diverged" and res.history.diverged[0] == 2
+    assert np.isnan(res.history.objective[0]) and res.best_step == 0
+    assert "every training rollout diverged at the starting gains" in res.stop_reason
+
+
+def test_nothing_tuned_returns_1_with_outputs(tmp_path, capsys):
+    """The nominal plant diverges at the starting gains: a bad first step, nothing tuned; run()
+    returns 1 (exit status 1), the outputs are still written and say why."""
+    out = str(tmp_path / "bad")
+    assert app_tune.run(out, T=0.3, set=["t_s=0.1", "x0=1e5"], params="k_c", steps=3) == 1
+    err = capsys.readouterr().err
+    assert "ukjax tune: warning: stopped at step 0: every training rollout diverged" in err
+    run = _load(out, "run.json")
+    assert run["best_step"] == 0 and run["steps_run"] == 0 and "diverged" in run["stop_reason"]
+    assert _load(out, "summary.json")["diverged"]["per_step"] == [1]
