@@ -1,14 +1,26 @@
-"""Atomic output files: write to a temporary name in the same folder, then rename.
+"""Output files and folders: atomic, durable writes; one writer per folder; no mixed runs.
 
-A crash or Ctrl-C never leaves a half-written file under its final name. Files are created
-with mode 0666 less the user's umask (0644 under umask 022), like any ``open(path, "w")``.
+Files: written to a temporary name in the same folder, fsync'ed, renamed, and the folder
+fsync'ed, so that neither a crash, a Ctrl-C nor a power loss leaves a half-written (or empty)
+file under its final name. Files are created with mode 0666 less the user's umask (0644 under
+umask 022), like any ``open(path, "w")``. Every error names the final file.
+
+Folders (``locked_output``): an exclusive ``fcntl.flock`` on DIR/.ukjax.lock for the whole
+command (the kernel drops it when the process dies, SIGKILL included, so no stale lock is left);
+DIR/.ukjax-run.json records which run the folder holds (command + configuration fingerprint),
+so that a folder holding another run is refused unless --overwrite, which removes exactly the
+files ukjax writes (``owned_files``) and nothing else.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
+import fnmatch
 import json
 import os
 import secrets
+import shutil
+import time
 
 import numpy as np
 
@@ -59,16 +71,55 @@ def _create_temp(path: str, suffix: str) -> str:
     raise OSError(f"cannot create a temporary file beside {path!r}")
 
 
+def fsync_dir(path: str) -> None:
+    """fsync a folder (its entries: a rename inside it becomes durable); no-op where unsupported."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _fsync_file(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _named(err: OSError, path: str) -> OSError:
+    """The same error, worded with the final file's name (not the temporary one)."""
+    if isinstance(err, OSError) and err.errno is not None:
+        return OSError(err.errno, f"cannot write {path!r}: {err.strerror or err}")
+    return OSError(f"cannot write {path!r}: {err}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str, suffix: str = ""):
-    """Yield a temporary file name beside ``path``; rename it to ``path`` on success.
+    """Yield a temporary file name beside ``path``; fsync it and rename it to ``path`` on success
+    (then fsync the folder), so the final name holds the whole file or the old one.
 
     The temporary file exists (empty) and has the umask's mode; write to it by name.
+    Raises: OSError naming ``path`` (e.g. a full disk: "cannot write 'DIR/x.npz': No space left").
     """
-    tmp = _create_temp(path, suffix)
     try:
-        yield tmp
-        os.replace(tmp, path)
+        tmp = _create_temp(path, suffix)
+    except OSError as err:
+        raise _named(err, path) from None
+    try:
+        try:
+            yield tmp
+            _fsync_file(tmp)
+            os.replace(tmp, path)
+        except OSError as err:
+            raise _named(err, path) from None
+        fsync_dir(os.path.dirname(os.path.abspath(path)))
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -113,3 +164,257 @@ def save_figure(fig, path: str, dpi: int = 120) -> None:
     with atomic_path(path, suffix=ext) as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=ext.lstrip(".") or "png")
     plots.close(fig)
+
+
+def check_name(folder: str, name: str, what: str = "output name") -> None:
+    """Raise ValueError unless ``name`` can be a file name in ``folder`` (no separator, no NUL or
+    control character, not hidden, short enough for the file system), before anything is computed."""
+    if not isinstance(name, str) or not name or name.startswith(".") or any(c in name for c in "/\\"):
+        raise ValueError(f"{what} {name!r} must be a plain file name")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise ValueError(f"{what} {name!r} holds a control character")
+    try:
+        limit = os.pathconf(_existing_parent(folder), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    # room for the temporary name's prefix and suffix (atomic_path)
+    if len(os.fsencode(name)) + 24 > limit:
+        raise ValueError(f"{what} {name[:40]!r}... is too long ({len(name)} characters; the file system "
+                         f"allows {limit - 24} here)")
+
+
+def _existing_parent(path: str) -> str:
+    p = os.path.abspath(path)
+    while not os.path.exists(p):
+        p = os.path.dirname(p)
+    return p
+
+
+# ---------------------------------------------------------------- output folders
+
+LOCK_NAME = ".ukjax.lock"
+MARK_NAME = ".ukjax-run.json"
+STAGING_PREFIX = ".ukjax-staging-"
+
+#: names (fnmatch patterns; a trailing "/" is a folder of the same kind of files) that ukjax
+#: commands write at the top of an output folder. --overwrite removes these, the files a run's
+#: marker lists, the heatmaps a sweep's meta.json names, temporary files, and nothing else.
+KNOWN_OUTPUTS = {
+    "simulate": ("metrics.json", "trajectory.npz", "path.png", "x.png", "y.png", "voltages.png",
+                 "error.png", "alpha.png"),
+    "reproduce": ("table2.json", "table2.md", "report.md", "fig[0-9][0-9].png", "sweep_fig8_9/"),
+    "sweep": ("results.npz", "results.csv", "meta.json", "spec.toml", "spec.json", "chunks/"),
+    "chunks": ("chunk_[0-9]*.npz", "state.json"),
+    "tune": ("history.csv", "run.json", "gains.json", "summary.json", "loss.png", "compare.png",
+             "comparison.md", "comparison.png"),
+}
+_TEMP_PATTERNS = (".*.tmp*", STAGING_PREFIX + "*")
+
+
+def _read_marker(folder: str):
+    try:
+        with open(os.path.join(folder, MARK_NAME), encoding="utf-8") as f:
+            m = json.load(f)
+        return m if isinstance(m, dict) else None
+    except (OSError, ValueError):
+        return None
+
+
+def _is_known(name: str, is_dir: bool, extra=()) -> bool:
+    pats = [p for v in KNOWN_OUTPUTS.values() for p in v] + list(extra) + list(_TEMP_PATTERNS)
+    for p in pats:
+        if p.endswith("/"):
+            if is_dir and fnmatch.fnmatchcase(name, p[:-1]):
+                return True
+        elif fnmatch.fnmatchcase(name, p):
+            return True
+    return False
+
+
+def _meta_heatmaps(folder: str) -> list:
+    """Heatmap PNG patterns named by a sweep's meta.json (their names come from the spec)."""
+    try:
+        with open(os.path.join(folder, "meta.json"), encoding="utf-8") as f:
+            meta = json.load(f)
+        names = [h["name"] for h in meta["spec"]["heatmap"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [p for n in names if isinstance(n, str) for p in (n + ".png", n + "_d_*.png")]
+
+
+def owned_files(folder: str, outputs=()) -> list:
+    """The entries of ``folder`` that ukjax wrote (see KNOWN_OUTPUTS), as names."""
+    if not os.path.isdir(folder):
+        return []
+    marker = _read_marker(folder) or {}
+    listed = [n for n in marker.get("files", []) if isinstance(n, str)]
+    extra = list(outputs) + listed + _meta_heatmaps(folder)
+    out = []
+    for name in sorted(os.listdir(folder)):
+        if name in (LOCK_NAME, MARK_NAME):
+            continue
+        if _is_known(name, os.path.isdir(os.path.join(folder, name)), extra):
+            out.append(name)
+    return out
+
+
+def _remove_owned(folder: str, outputs=()) -> None:
+    """Remove what ukjax wrote in ``folder`` (recursively in its known subfolders), nothing else."""
+    for name in owned_files(folder, outputs):
+        path = os.path.join(folder, name)
+        if os.path.isdir(path) and not os.path.islink(path):
+            if name.startswith(STAGING_PREFIX):
+                shutil.rmtree(path, ignore_errors=True)
+                continue
+            sub_outputs = KNOWN_OUTPUTS["chunks"] if name == "chunks" else ()
+            _remove_owned(path, sub_outputs)
+            for f in (MARK_NAME, LOCK_NAME):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(path, f))
+            with contextlib.suppress(OSError):
+                os.rmdir(path)  # only when empty: foreign files inside stay
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
+
+
+def _foreign(folder: str, outputs=()) -> list:
+    owned = set(owned_files(folder, outputs))
+    return [n for n in sorted(os.listdir(folder)) if n not in owned and n not in (LOCK_NAME, MARK_NAME)]
+
+
+def _lock_holder(fd) -> str:
+    try:
+        os.lseek(fd, 0, 0)
+        info = json.loads(os.read(fd, 4096).decode("utf-8") or "{}")
+        return f"pid {int(info['pid'])} (ukjax {info['command']})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process"
+
+
+class OutputFolder:
+    """An output folder held by this process (see ``locked_output``)."""
+
+    def __init__(self, path: str, cmd: str, fingerprint: str, previous: list, outputs=()):
+        self.path, self.cmd, self.fingerprint = path, cmd, fingerprint
+        self.previous = previous  # the files the folder's last run of this same run listed
+        self.outputs = tuple(outputs)
+
+    def mark(self, files_=None, complete: bool = False) -> None:
+        """Write the run marker: command, fingerprint, the files written, complete or not."""
+        write_json(os.path.join(self.path, MARK_NAME),
+                   {"command": self.cmd, "fingerprint": self.fingerprint, "complete": bool(complete),
+                    "files": sorted(set(files_ if files_ is not None else self.previous)),
+                    "pid": os.getpid(), "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
+
+    def finish(self, names) -> None:
+        """The run is complete with the top-level entries ``names``: remove the files the same
+        run wrote before and did not write now (e.g. a heatmap renamed), then mark complete."""
+        names = [os.path.basename(os.path.normpath(n)) for n in names]
+        for old in set(self.previous) - set(names):
+            if _is_known(old, os.path.isdir(os.path.join(self.path, old)), self.previous):
+                p = os.path.join(self.path, old)
+                if os.path.isfile(p):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.remove(p)
+        self.mark(names, complete=True)
+
+    @contextlib.contextmanager
+    def staging(self):
+        """A fresh staging folder inside the output folder; ``commit(staging)`` moves its files
+        into place. On an error the staging folder is removed: nothing partial is left."""
+        stage = os.path.join(self.path, STAGING_PREFIX + secrets.token_hex(4))
+        os.mkdir(stage)
+        try:
+            yield stage
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+
+    def commit(self, stage: str, extra=()) -> list:
+        """Move every file of ``stage`` into the folder (renames: no space needed, no partial
+        file), fsync, and mark the run complete. Returns the names."""
+        names = sorted(os.listdir(stage))
+        self.mark(sorted(set(self.previous) | set(names)), complete=False)
+        for n in names:
+            os.replace(os.path.join(stage, n), os.path.join(self.path, n))
+        fsync_dir(self.path)
+        self.finish(names + list(extra))
+        return names
+
+
+@contextlib.contextmanager
+def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = False, outputs=()):
+    """Hold the output folder ``out`` for command ``cmd`` of configuration ``fingerprint``.
+
+    Creates the folder, takes an exclusive flock on out/.ukjax.lock (released by the kernel when
+    the process ends, however it ends) and checks what the folder holds:
+      * empty, or the same run (same command and fingerprint, e.g. a --resume): go on;
+      * another run, or files ukjax did not write: ValueError saying why, unless ``overwrite``,
+        which removes exactly the files ukjax writes (``owned_files``) and nothing else.
+    Leftover temporary files and staging folders of an interrupted run are removed.
+    Yields an OutputFolder (``mark``, ``finish``, ``staging``, ``commit``).
+
+    Args:
+      outputs: extra file names (patterns) the command writes, counted as ukjax's own.
+    Raises:
+      OSError: the folder cannot be created, or another process holds it (naming its pid and command).
+      ValueError: the folder holds another run (without ``overwrite``).
+    """
+    import fcntl
+
+    check_writable(out)
+    ensure_dir(out)
+    lock_path = os.path.join(out, LOCK_NAME)
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as err:
+        raise OSError(f"cannot create the lock file {lock_path!r}: {err.strerror or err}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OSError(f"cannot lock {lock_path!r}: {err.strerror or err}") from None
+            raise OSError(f"output folder {out!r} is in use by {_lock_holder(fd)}; wait for it to "
+                          "finish or use another --out") from None
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "command": cmd}).encode())
+        marker = _read_marker(out)
+        same = (marker is not None and marker.get("command") == cmd
+                and marker.get("fingerprint") == fingerprint)
+        # leftovers of an interrupted run (ours to remove: we hold the folder)
+        for name in os.listdir(out):
+            if any(fnmatch.fnmatchcase(name, p) for p in _TEMP_PATTERNS):
+                p = os.path.join(out, name)
+                shutil.rmtree(p, ignore_errors=True) if os.path.isdir(p) else os.remove(p)
+        present = [n for n in os.listdir(out) if n not in (LOCK_NAME, MARK_NAME)]
+        previous = [n for n in (marker or {}).get("files", []) if isinstance(n, str)] if same else []
+        if present and not same:
+            if not overwrite:
+                raise ValueError(_refusal(out, cmd, marker, present, outputs))
+            _remove_owned(out, outputs)
+        elif overwrite and same:
+            _remove_owned(out, outputs)
+            previous = []
+        folder = OutputFolder(out, cmd, fingerprint, previous, outputs)
+        folder.mark(previous, complete=False)
+        yield folder
+    finally:
+        os.close(fd)  # releases the flock
+
+
+def _refusal(out, cmd, marker, present, outputs) -> str:
+    tail = "; use another --out, or --overwrite to replace the files ukjax wrote there"
+    if marker is not None and isinstance(marker.get("command"), str):
+        if marker["command"] != cmd:
+            return f"output folder {out!r} holds the outputs of `ukjax {marker['command']}`" + tail
+        return (f"output folder {out!r} holds a `ukjax {cmd}` run of another configuration "
+                f"(fingerprint {marker.get('fingerprint')})" + tail)
+    foreign = _foreign(out, outputs)
+    owned = [n for n in present if n not in foreign]
+    if owned:
+        return (f"output folder {out!r} holds ukjax outputs of an unrecorded run ({', '.join(owned[:3])}"
+                f"{', ...' if len(owned) > 3 else ''})" + tail)
+    return (f"output folder {out!r} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) "
+            "and holds no ukjax run; use another --out, or --overwrite to write beside these files")
