@@ -13,14 +13,20 @@ from . import messages
 DEFAULT_CONTROLLER = "arc"
 
 
-def parse_sets(items) -> dict:
-    """``["NAME=VALUE", ...]`` -> {name: float}; a repeated name keeps the last value (warned)."""
+def parse_sets(items, repeated=None) -> dict:
+    """``["NAME=VALUE", ...]`` -> {name: float}; a repeated name keeps the last value.
+
+    repeated: a list that receives the names given more than once (the caller warns, after
+    validation: bad input gives one error line and no warning before it).
+    """
     out = {}
     for item in items or []:
         if "=" not in item:
             raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
         name, value = item.split("=", 1)
         name = name.strip()
+        if name in out and repeated is not None and name not in repeated:
+            repeated.append(name)
         try:
             out[name] = float(value)
         except ValueError:
@@ -28,7 +34,19 @@ def parse_sets(items) -> dict:
     return out
 
 
-def _read_json(path: str):
+def _no_duplicates(source, duplicates):
+    def hook(pairs):
+        seen = {}
+        for k, v in pairs:
+            if k in seen and duplicates is not None:
+                duplicates.append(k)
+            seen[k] = v
+        return seen
+    return hook
+
+
+def _read_json(path: str, duplicates=None):
+    """Parse a gains file. duplicates: a list that receives keys given twice in one object."""
     try:
         with open(path, "rb") as f:
             raw = f.read()
@@ -38,17 +56,28 @@ def _read_json(path: str):
     except UnicodeDecodeError:
         raise ValueError(f"gains file {path!r} is not UTF-8 text") from None
     try:
-        data = json.loads(text)
+        data = json.loads(text, object_pairs_hook=_no_duplicates(path, duplicates))
     except json.JSONDecodeError as err:
         raise ValueError(f"gains file {path!r} is not valid JSON: {err.msg} (line {err.lineno})") from None
-    except ValueError as err:  # e.g. Python's limit on digits in an integer
+    except ValueError as err:  # Python's limit on the digits of an integer (4300)
+        if "digits" in str(err):
+            raise ValueError(f"gains file {path!r}: an integer has too many digits to be a parameter value") from None
         raise ValueError(f"gains file {path!r}: {str(err).splitlines()[0]}") from None
+    except RecursionError:
+        raise ValueError(f"gains file {path!r} is nested too deeply") from None
     return data
 
 
-def read_gains(path: str) -> tuple:
-    """Read a gains file (JSON). Returns (controller or None, {name: float})."""
-    return P.gains_from_mapping(_read_json(path), f"gains file {path!r}")
+def read_gains(path: str, duplicates=None) -> tuple:
+    """Read a gains file (JSON). Returns (controller or None, {name: float}).
+
+    duplicates: a list that receives the keys given twice (warned by the caller after validation).
+    """
+    data = _read_json(path, duplicates)
+    if isinstance(data, dict) and not isinstance(data.get("controller", ""), (str, type(None))):
+        raise ValueError(f"gains file {path!r}: 'controller' must be a string, got "
+                         f"{type(data['controller']).__name__}")
+    return P.gains_from_mapping(data, f"gains file {path!r}")
 
 
 #: Hardware settings (static Config fields) with their defaults; a gains file may carry them
@@ -99,10 +128,17 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
       gains: gains file path or None; sets: the --set items.
       warn_unused: warn (after validation) about parameters the controller ignores.
     """
-    gains_controller, overrides = read_gains(gains) if gains else (None, {})
+    dup_keys, repeated = [], []
+    gains_controller, overrides = read_gains(gains, dup_keys) if gains else (None, {})
     ctrl = resolve_controller(controller, gains_controller, gains)
-    overrides.update(parse_sets(sets))
+    overrides.update(parse_sets(sets, repeated))
     p = P.default_params(trajectory, **overrides)
+    # warnings after validation (bad input: one error line, no warning before it)
+    if dup_keys:
+        messages.warn(cmd, f"gains file {gains!r} gives {', '.join(sorted(set(dup_keys)))} more than once; "
+                           "the last value is used")
+    for name in repeated:
+        messages.warn(cmd, f"--set {name} given more than once; the last value ({overrides[name]:g}) is used")
     if warn_unused:
         unused = P.unused_params(ctrl, overrides)
         if unused:
