@@ -56,7 +56,7 @@ GRAD_MODES = ("reverse", "forward")
 DT_CHECK_TOL = 0.01     # dt_check: a relative change of J above this when dt is halved is suspect
 
 #: Parameters a robust batch samples per plant (see PlantDistribution).
-SAMPLED = ("dm", "dT1", "dT2", "x0", "y0", "vx0", "vy0")
+SAMPLED = ("dm", "dT1", "dT2", "x0", "y0", "vx0", "vy0", "noise_seed")
 
 
 class SettingError(ValueError):
@@ -87,7 +87,7 @@ def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDist
     """n plants around ``base``: Params whose SAMPLED fields are (n,) arrays, the rest base's floats."""
     if n < 1:
         raise ValueError(f"the number of plants must be >= 1, got {n}")
-    k = jax.random.split(key, len(SAMPLED))
+    k = jax.random.split(key, len(SAMPLED) - 1)  # noise_seed draws from its own key, below
     dtype = jnp.result_type(float)
 
     def u(i, lo, hi):
@@ -99,6 +99,9 @@ def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDist
         "dT1": base.dT1 + u(1, -h.dT_half, h.dT_half), "dT2": base.dT2 + u(2, -h.dT_half, h.dT_half),
         "x0": base.x0 + u(3, -h.pos_half, h.pos_half), "y0": base.y0 + u(4, -h.pos_half, h.pos_half),
         "vx0": base.vx0 + u(5, -h.vel_half, h.vel_half), "vy0": base.vy0 + u(6, -h.vel_half, h.vel_half),
+        # each plant its own measurement noise, seeded by the key (so by --seed): an integer
+        # below 2^24, exact in float32 too; used only when noise is on
+        "noise_seed": jax.random.randint(jax.random.fold_in(key, 7), (n,), 0, 2 ** 24).astype(dtype),
     }
     if not (h.dm_max < base.m and base.dT1 - h.dT_half > -1 and base.dT2 - h.dT_half > -1):
         raise ValueError("the plant distribution allows a non-positive mass or motor constant")
