@@ -86,6 +86,26 @@ def voltage_figure(records, title=""):
     return fig
 
 
+def limited_voltage_figure(records, U_max, title=""):
+    """Wheel A's applied voltage over time for several runs, with the limit +-U_max drawn."""
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.2), sharex=False)
+    for ax, (lo, hi) in zip(axes, ((0.0, None), (0.0, 0.5))):
+        for i, (name, rec) in enumerate(records.items()):
+            ax.step(rec["t"], rec["U"][:, 0], where="post", lw=1.0, label=name, color=f"C{i}")
+        for s in (1, -1):
+            ax.axhline(s * U_max, color="k", ls="--", lw=1.0)
+        ax.set_ylabel(r"$U_A$ [V]")
+        ax.grid(alpha=0.3)
+        if hi is not None:
+            ax.set_xlim(lo, hi)
+    axes[0].text(0.99, 0.97, rf"$\pm U_{{max}}$ = {U_max:g} V", transform=axes[0].transAxes,
+                 ha="right", va="top", fontsize=8)
+    axes[0].legend(loc="lower right", fontsize=8, ncol=2)
+    axes[1].set_xlabel("t [s] (lower panel: the first 0.5 s)")
+    axes[0].set_title(title)
+    return fig
+
+
 def error_figure(records, title="", t_s=None):
     """Tracking error ||e(t)|| (paper Figs. 6 and 13): linear scale and log scale panels."""
     fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6))
@@ -309,5 +329,67 @@ def bench_scaling_figure(batch, horizon, title=""):
     a2.legend(fontsize=7, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+# --- run comparison (app/compare.py) ---
+def compare_figure(runs, title=""):
+    """Several runs overlaid (compare.png): the path, ||e(t)|| (log), the wheel voltages, alpha(t).
+
+    runs: list of (label, record) with record keys t, q, e, U, x_d and optionally alpha. One colour
+    per run; the wheels A, B, C are solid, dashed and dotted; each run's ideal path is dashed black.
+    """
+    fig, axes = plt.subplots(2, 2, figsize=(11.0, 8.0))
+    (ap, ae), (au, aa) = axes
+    colours = [f"C{i % 10}" for i in range(len(runs))]
+    ideal_drawn = []
+    for (label, rec), c in zip(runs, colours):
+        ap.plot(rec["q"][:, 0], rec["q"][:, 1], color=c, lw=1.3, label=label)
+        ap.plot(rec["q"][0, 0], rec["q"][0, 1], "o", color=c, ms=4)
+        en = np.linalg.norm(rec["e"], axis=1)
+        ae.semilogy(rec["t"], np.maximum(en, 1e-12), color=c, lw=1.2, label=label)
+        for i, ls in enumerate(("-", "--", ":")):
+            au.plot(rec["t"], rec["U"][:, i], color=c, ls=ls, lw=1.0,
+                    label=f"{label}: $U_{'ABC'[i]}$")
+        a = rec.get("alpha")
+        if a is not None and np.size(a):
+            a = np.asarray(a).reshape(len(rec["t"]), -1)
+            for j in range(a.shape[1]):
+                aa.plot(rec["t"], a[:, j], color=c, lw=1.2, ls=("-", "--", ":")[j % 3],
+                        label=label if a.shape[1] == 1 else f"{label}: $\\tilde\\alpha_{j + 1}$")
+    for label, rec in runs:  # the ideal paths on top (dashed), once per distinct path
+        xd = np.asarray(rec["x_d"])
+        if any(xd.shape == d.shape and np.allclose(xd, d) for d in ideal_drawn):
+            continue
+        ideal_drawn.append(xd)
+        ap.plot(xd[:, 0], xd[:, 1], color="k", ls="--", lw=1.0, zorder=5,
+                label="ideal" if len(ideal_drawn) == 1 else None)
+    ap.set_xlabel("X [m]")
+    ap.set_ylabel("Y [m]")
+    ap.set_aspect("equal", adjustable="datalim")
+    ap.set_title("path of the robot centre")
+    ae.set_xlabel("t [s]")
+    ae.set_ylabel(r"$\|e(t)\|$ [m]")
+    ae.set_title("tracking error")
+    allU = np.abs(np.concatenate([np.asarray(r["U"]).ravel() for _, r in runs]))
+    lim = 1.5 * max(np.percentile(allU, 99), 1e-9) if allU.size else 1.0
+    peaks = ", ".join(f"{lb} {np.max(np.abs(r['U'])):.3g} V" for lb, r in runs)
+    if allU.size and allU.max() > lim:  # start-up spikes would flatten the rest: clip, name the peaks
+        au.set_ylim(-lim, lim)
+        peaks += " (axis clipped)"
+    au.set_xlabel("t [s]")
+    au.set_ylabel("wheel voltage [V]")
+    au.set_title(f"wheel voltages (A solid, B dashed, C dotted); peak $|U|$: {peaks}", fontsize=8)
+    aa.set_xlabel("t [s]")
+    aa.set_ylabel(r"$\tilde\alpha$ [-]")
+    aa.set_title(r"adaptive parameter $\tilde\alpha(t)$ (PID: constant)")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3, which="both")
+    for ax in (ap, ae, aa):
+        ax.legend(fontsize=7)
+    au.legend(fontsize=6, ncol=max(1, len(runs)))
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig

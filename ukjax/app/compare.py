@@ -1,0 +1,202 @@
+"""The `ukjax compare` command: overlay runs and tabulate their metrics and differing settings.
+
+A simulate folder (metrics.json + trajectory.npz) is one run. A tune folder (gains.json +
+summary.json, no trajectory stored) is two runs, before and after, simulated here from its
+settings and gains. Writes compare.png, compare.md and compare.csv into --out.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+
+import numpy as np
+
+from . import files
+
+
+def _read_json(path):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except OSError as err:
+        raise ValueError(f"cannot read {path}: {err.strerror or err}") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON: {err.msg} (line {err.lineno})") from None
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _settings(config: dict) -> dict:
+    """metrics.json's config, flat: hardware.* keys and the parameters by name (null U_max: inf)."""
+    settings = _flatten({k: v for k, v in config.items() if k != "params"})
+    settings.update({k: (math.inf if v is None and k == "U_max" else v)
+                     for k, v in (config.get("params") or {}).items()})
+    return settings
+
+
+def load_simulate(folder):
+    """(metrics, flat settings, record) of a `ukjax simulate` folder."""
+    m = _read_json(os.path.join(folder, "metrics.json"))
+    if not isinstance(m, dict) or "config" not in m:
+        raise ValueError(f"{folder}/metrics.json has no 'config': not written by ukjax simulate")
+    settings = _settings(m.pop("config"))
+    try:
+        with np.load(os.path.join(folder, "trajectory.npz"), allow_pickle=False) as z:
+            rec = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot read {folder}/trajectory.npz: {err}") from None
+    for k in ("t", "q", "e", "U", "x_d"):
+        if k not in rec:
+            raise ValueError(f"{folder}/trajectory.npz has no {k!r}")
+    return m, settings, rec
+
+
+def _tune_runs(folder):
+    """Before and after of a tune folder, simulated from gains.json (after) and the same values
+    with run.json's "start" gains (before); the held-out J of summary.json is added."""
+    import dataclasses
+
+    from ..sim import Config, simulate
+    from . import common
+    gains_path = os.path.join(folder, "gains.json")
+    gains = _read_json(gains_path)
+    run = _read_json(os.path.join(folder, "run.json"))
+    summary = _read_json(os.path.join(folder, "summary.json"))
+    trajectory = gains.get("trajectory") or run.get("trajectory") or "circle"
+    T, dt = float(gains.get("T", run.get("T", 20.0))), gains.get("dt", run.get("dt"))
+    start = run.get("start") or {}
+    hw = common.resolve_hardware(gains_path)
+    out = []
+    for tag, sets in (("before", [f"{k}={float(v)!r}" for k, v in start.items()]), ("after", None)):
+        ctrl, p = common.resolve_run("compare", trajectory, None, gains_path, sets)
+        cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt)
+        cfg = dataclasses.replace(cfg, record_every=max(1, int(round(0.01 / cfg.dt))), **hw)
+        res = simulate(cfg, p)
+        metrics = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in res.metrics.items()}
+        held = (summary.get(tag) or {}).get("held_out") or {}
+        if isinstance(held, dict) and "objective" in held:
+            metrics["objective_held_out"] = float(held["objective"])
+        from .report import config_dict
+        settings = _settings(config_dict(cfg, p))
+        out.append((tag, metrics, settings, {k: np.asarray(v) for k, v in res.record.items()}))
+    return out
+
+
+def load_runs(folders, labels=None):
+    """[(label, metrics, settings, record)] for the folders (a tune folder gives two runs)."""
+    if labels is not None:
+        labels = [s.strip() for s in labels.split(",")] if isinstance(labels, str) else list(labels)
+        if len(labels) != len(folders) or not all(labels):
+            raise ValueError(f"--labels needs {len(folders)} non-empty names, got {len(labels)}")
+    else:
+        labels = [os.path.basename(os.path.normpath(f)) or f for f in folders]
+        seen = {}
+        for i, lb in enumerate(labels):  # two folders of the same name: number them
+            if labels.count(lb) > 1:
+                seen[lb] = seen.get(lb, 0) + 1
+                labels[i] = f"{lb}#{seen[lb]}"
+    runs = []
+    for folder, label in zip(folders, labels):
+        if not os.path.isdir(folder):
+            raise ValueError(f"{folder} is not a folder")
+        has = set(os.listdir(folder))
+        if {"metrics.json", "trajectory.npz"} <= has:
+            m, s, rec = load_simulate(folder)
+            runs.append((label, m, s, rec))
+        elif {"gains.json", "summary.json", "run.json"} <= has:
+            for tag, m, s, rec in _tune_runs(folder):
+                runs.append((f"{label} {tag}", m, s, rec))
+        else:
+            raise ValueError(f"{folder} holds neither a simulate run (metrics.json, trajectory.npz) "
+                             "nor a tune run (gains.json, summary.json, run.json)")
+    return runs
+
+
+def _same(a, b):
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+def differing_settings(runs):
+    """Setting names whose values are not the same in every run (a missing one counts)."""
+    keys = list(dict.fromkeys(k for _, _, s, _ in runs for k in s))
+    diff = []
+    for k in keys:
+        vals = [s.get(k) for _, _, s, _ in runs]
+        if not all(_same(vals[0], v) for v in vals[1:]):
+            diff.append(k)
+    return diff
+
+
+def _cell(v):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return "inf" if v == math.inf else f"{v:.4g}"
+    return str(v)
+
+
+def metric_names(runs):
+    """Every metric of any run: objective first, then METRIC_NAMES' order, then the rest."""
+    from ..sim import METRIC_NAMES
+    have = list(dict.fromkeys(k for _, m, _, _ in runs for k in m))
+    order = ["objective", *METRIC_NAMES]
+    return [k for k in order if k in have] + [k for k in have if k not in order]
+
+
+def compare_csv(runs) -> str:
+    metrics, diff = metric_names(runs), differing_settings(runs)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["run", *metrics, *diff])
+    for label, m, s, _ in runs:
+        w.writerow([label, *(m.get(k, "") for k in metrics), *(s.get(k, "") for k in diff)])
+    return buf.getvalue()
+
+
+def compare_markdown(runs, figure="compare.png") -> str:
+    labels = [r[0] for r in runs]
+    metrics, diff = metric_names(runs), differing_settings(runs)
+    head = "| metric | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels)
+    lines = ["# Run comparison (`ukjax compare`)", "", head]
+    lines += ["| " + k + " | " + " | ".join(_cell(m.get(k)) for _, m, _, _ in runs) + " |" for k in metrics]
+    lines += ["", "## Settings that differ", ""]
+    if diff:
+        lines += [head.replace("| metric |", "| setting |")]
+        lines += ["| " + k + " | " + " | ".join(_cell(s.get(k)) for _, _, s, _ in runs) + " |" for k in diff]
+    else:
+        lines += ["None: every run has the same settings."]
+    lines += ["", f"![comparison]({figure})", ""]
+    return "\n".join(lines)
+
+
+def run(runs, out, labels=None):
+    """``ukjax compare DIR DIR ... --out DIR [--labels a,b,...]``.
+
+    Raises: ValueError / OSError with a one-line message, before anything is written.
+    """
+    loaded = load_runs(runs, labels)
+    files.check_writable(out)
+    from . import plots
+    files.ensure_dir(out)
+    fig = plots.compare_figure([(lb, rec) for lb, _, _, rec in loaded],
+                               title="ukjax compare: " + ", ".join(lb for lb, *_ in loaded))
+    files.save_figure(fig, os.path.join(out, "compare.png"))
+    files.write_text(os.path.join(out, "compare.csv"), compare_csv(loaded))
+    files.write_text(os.path.join(out, "compare.md"), compare_markdown(loaded))
+    print(f"wrote {os.path.join(out, 'compare.md')}")
+    return 0
