@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 
 
@@ -22,7 +23,9 @@ GRADS = ("auto", "reverse", "forward")
 
 
 def _configure_jax(x32: bool, devices: int | None = None):
-    n = devices or os.cpu_count() or 1
+    cores = os.cpu_count() or 1
+    # one host device per core at most (--devices beyond that, or < 1, is refused by the command)
+    n = devices if isinstance(devices, int) and 1 <= devices <= cores else cores
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={n}").strip()
@@ -103,6 +106,8 @@ class _Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("formatter_class", _Formatter)
         super().__init__(*args, **kwargs)
+        # negative numbers (-1e-3, -.5, -inf) are values, not flags: the command rejects them for what they are
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.I)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -119,14 +124,18 @@ def build_parser():
     _hardware(p)
     p.add_argument("--gamma", default="eq51", metavar=_braces(GAMMAS), type=_choice("--gamma", GAMMAS),
                    help="the adaptive law's Gamma: eq51 (one scalar alpha) or eq50 (a 3-vector alpha)")
-    p.add_argument("--record-every", type=int, default=10, metavar="N",
-                   help="store every N-th RK4 step in trajectory.npz and the figures")
+    p.add_argument("--record-every", type=int, default=None, metavar="N",
+                   help="store every N-th RK4 step in trajectory.npz and the figures (default 10, fewer for short runs)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for metrics.json, trajectory.npz and the PNG figures (created)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
 
     p = sub.add_parser("reproduce", help="the paper's Table 2 and Figs. 2-13, with report.md")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for table2.json/.md, fig02.png ... fig13.png and report.md (created)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
     p.add_argument("--T", type=float, default=20.0, metavar="SECONDS", help="simulated time of every run [s]")
     p.add_argument("--dt", type=float, default=None, metavar="SECONDS",
                    help="RK4 step [s] (default: per trajectory, 1e-3 circle, 2.5e-4 square)")
@@ -140,6 +149,8 @@ def build_parser():
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for results.npz/.csv, meta.json, heatmaps and chunks/ (created)")
     p.add_argument("--resume", action="store_true", help="skip chunks already written in DIR")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
     p.add_argument("--devices", type=int, default=None, metavar="N", help="number of devices to shard over (default: all)")
     p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64")

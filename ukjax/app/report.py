@@ -93,28 +93,64 @@ def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = No
     return res.metrics
 
 
+def _fingerprint(obj) -> str:
+    """Identity of a run's outputs (the folder's run marker): a hash of its resolved configuration."""
+    import hashlib
+    import json
+    return hashlib.sha256(json.dumps(files._jsonable(obj), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _itemsize() -> int:
+    return 8 if jax.config.jax_enable_x64 else 4
+
+
+def _record_every(record_every, n_steps: int) -> int:
+    """--record-every checked against the run; None: 10, fewer for runs of under 20 steps."""
+    if record_every is None:
+        return max(1, min(10, n_steps // 2))
+    if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
+        raise ValueError(f"--record-every must be an integer >= 1, got {record_every!r}")
+    if record_every >= n_steps:
+        raise ValueError(f"--record-every {record_every} must be smaller than the run's {n_steps} steps")
+    return record_every
+
+
 def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
-                     dt=None, x32=False, gamma="eq51", record_every=10, control_period=None,
-                     delay=None, saturation=None, anti_windup=None):
+                     dt=None, x32=False, gamma="eq51", record_every=None, control_period=None,
+                     delay=None, saturation=None, anti_windup=None, overwrite=False):
     """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
 
     Args (the parsed flags): out folder; trajectory; controller (None: the gains file's, else
       arc); gains file; set ("NAME=VALUE" items); T, dt [s] (dt None: the trajectory's default);
       x32 (JAX is configured by cli.py before this runs); gamma; record_every;
       control_period [s], delay [periods], saturation, anti_windup (None: the gains file's
-      "hardware" setting, else the default; common.resolve_hardware).
-    Raises: ValueError / OSError with a one-line message, before anything is written.
+      "hardware" setting, else the default; common.resolve_hardware); overwrite (replace
+      another run's outputs in out: files.locked_output).
+    Raises: ValueError / OSError with a one-line message, before anything is written (and
+      before any compute: bad values, a folder held or holding another run, a run too big).
+    Outputs appear together: they are written into a staging folder inside out and moved into
+    place once all are written (files.OutputFolder.commit).
     """
     # Config first (as before): bad names and numbers of the run are reported before the gains
     cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
-                 T=T, dt=dt, record_every=max(0, record_every))
+                 T=T, dt=dt)
+    cfg = dataclasses.replace(cfg, record_every=_record_every(record_every, cfg.n_steps))
     ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set)
     hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
                                  saturation=saturation, anti_windup=anti_windup)
     cfg = dataclasses.replace(cfg, controller=ctrl, **hw)
     check_run(cfg, p)
     files.check_writable(out)
-    metrics = run_simulate(cfg, p, out)
+    from . import budget
+    rec_bytes = budget.simulate_bytes(cfg.n_steps, cfg.record_every, _itemsize())
+    budget.check(f"simulate ({cfg.n_steps:.3g} steps, a record every {cfg.record_every})", memory=rec_bytes,
+                 disk=rec_bytes / budget.RECORD_COPIES, path=out, hint="raise --record-every or --dt, or shorten --T")
+    budget.check_steps(cfg.n_steps, "simulate")
+    fp = _fingerprint({"config": config_dict(cfg, p), "record_every": cfg.record_every})
+    with files.locked_output(out, "simulate", fp, overwrite=overwrite) as folder:
+        with folder.staging() as stage:
+            metrics = run_simulate(cfg, p, stage)
+            folder.commit(stage)
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
     return 0
 
@@ -214,24 +250,37 @@ def fig8_9_markdown(arrays: dict) -> str:
     return "\n".join(lines)
 
 
-def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progress=False):
+def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progress=False, overwrite=False):
     """``ukjax reproduce``: Table 2, the figures and report.md into ``out``; prints the report's path.
 
     Args (the parsed flags): out folder; T, dt [s] (dt None: per trajectory); x32 (JAX is
       configured by cli.py before this runs); no_sweep (skip Figs. 8-9).
     Raises: ValueError / OSError with a one-line message, before anything is written.
     """
-    reproduce_configs(T, dt)  # bad T, dt or t_s >= T: an error before any compute
+    runs = reproduce_configs(T, dt)  # bad T, dt or t_s >= T: an error before any compute
     files.check_writable(out)
+    from . import budget
+    mem = sum(budget.simulate_bytes(c.n_steps, c.record_every, _itemsize()) for c, _ in runs.values())
+    budget.check(f"reproduce (T = {T:g} s)", memory=mem, disk=mem / budget.RECORD_COPIES, path=out,
+                 hint="shorten --T")
+    for c, _ in runs.values():
+        budget.check_steps(c.n_steps, "reproduce")
     from . import progress
     stages = progress.stages("reproduce", 6 + (not no_sweep), progress.wanted(no_progress))
-    run_reproduce(out, T=T, dt=dt, with_sweep=not no_sweep, progress=stages)
+    fp = _fingerprint({"T": T, "dt": dt, "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
+                       "sweep": not no_sweep})
+    with files.locked_output(out, "reproduce", fp, overwrite=overwrite) as folder:
+        with folder.staging() as stage:
+            # the sweep keeps its own folder (its chunks resume); the rest appears together
+            run_reproduce(stage, T=T, dt=dt, with_sweep=not no_sweep, progress=stages,
+                          sweep_dir=os.path.join(out, "sweep_fig8_9"))
+            folder.commit(stage, extra=["sweep_fig8_9"] if not no_sweep else [])
     print(f"wrote {os.path.join(out, 'report.md')}")
     return 0
 
 
 def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep: bool = True,
-                  progress=None) -> dict:
+                  progress=None, sweep_dir: str | None = None) -> dict:
     """`ukjax reproduce`: Table 2, Figs. 2-7 and 10-13 (8-9 from the k_a x k_b sweep), report.md."""
     t0 = time.perf_counter()
     table, records, cfgs = reproduce_tables(T, dt, progress)
@@ -250,7 +299,7 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
         from .sweep import figs_8_9  # the sweep shell (ukjax/app/sweep.py), imported only when used
         if progress:
             progress("Figs. 8-9: the k_a x k_b sweep")
-        res = figs_8_9(out, T=T, dt=cfgs["circle"].step)
+        res = figs_8_9(out, T=T, dt=cfgs["circle"].step, sweep_dir=sweep_dir)
         extra_sections.append(fig8_9_markdown(res["result"].arrays))
         figs += ["fig08", "fig09"]
     from .bounds import report_markdown as bounds_markdown
