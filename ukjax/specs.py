@@ -30,3 +30,17 @@ def spec_file(name: str) -> str:
     if "/" in fname or "\\" in fname or fname not in known:
         raise ValueError(f"unknown spec {name!r}; the shipped specs are: {', '.join(known) or 'none'}")
     return str(_folder() / fname)
+
+
+def _gains_folder() -> Path:
+    return Path(str(importlib.resources.files("ukjax.gains")))
+
+
+def gains_file(name: str) -> str:
+    """Filesystem path of a shipped gains file (ukjax/gains/NAME.json; '.json' may be left out)."""
+    folder = _gains_folder()
+    fname = name if name.endswith(".json") else name + ".json"
+    known = sorted(p.name for p in folder.glob("*.json"))
+    if "/" in fname or fname not in known:
+        raise ValueError(f"unknown gains file {name!r}; shipped: {', '.join(known) or 'none'}")
+    return str(folder / fname)
