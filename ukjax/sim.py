@@ -234,7 +234,25 @@ def rollout(cfg: Config, p: Params, index=0):
             record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
             compensate=compensate)
     metrics["diverged"] = code == integrate.RESULTS.diverged
-    return metrics, recs
+    return _finite_metrics(metrics), recs
+
+
+def _finite_metrics(metrics: dict) -> dict:
+    """A rollout whose metrics left the float range (a state or voltage too large before the
+    divergence check could freeze it: x0 = 1e300, k_c = 1e300) is flagged diverged, and its float
+    metrics are clipped to +-sqrt(float max) / 10, so that they, and J from them, stay finite."""
+    floats = [k for k in metrics if k not in M.FLAG_METRICS]
+    dtype = jnp.result_type(float)
+    big = jnp.asarray(math.sqrt(float(jnp.finfo(dtype).max)) / 10, dtype)
+    bad = jnp.zeros((), bool)
+    out = dict(metrics)
+    for k in floats:
+        v = metrics[k]
+        ok = jnp.isfinite(v)
+        bad = bad | ~jnp.all(ok)
+        out[k] = jnp.where(ok, jnp.clip(v, -big, big), big)
+    out["diverged"] = metrics["diverged"] | bad
+    return out
 
 
 def _rollout_and_objective(cfg: Config, p: Params):
