@@ -1,0 +1,132 @@
+"""The help and the README agree: every flag of every parser is in the README's usage block and
+vice versa; every flag has help text; --help shows defaults and choices; errors stay one line."""
+import argparse
+import os
+import re
+
+import pytest
+
+from ukjax import cli
+
+README = os.path.join(os.path.dirname(__file__), "..", "README.md")
+
+
+def _usage_block():
+    """The first indented block of the README's "## Usage" section, as lines."""
+    text = open(README, encoding="utf-8").read()
+    section = text.split("\n## Usage\n", 1)[1].split("\n## ", 1)[0]
+    lines, started = [], False
+    for line in section.splitlines():
+        if line.startswith("    "):
+            started = True
+            lines.append(line)
+        elif started and line.strip():
+            break
+        elif started:
+            lines.append(line)
+    return lines
+
+
+def readme_commands():
+    """{command: set of flags} from the usage block, HARDWARE expanded; '' holds top-level flags."""
+    cmds, hardware, current = {}, set(), None
+    for line in _usage_block():
+        s = line.strip()
+        if s.startswith("HARDWARE:"):  # its flags are the bracketed ones ("with --set ..." is prose)
+            current = "HARDWARE"
+            hardware |= set(re.findall(r"\[(--[A-Za-z][A-Za-z0-9-]*)", s))
+            continue
+        m = re.match(r"ukjax (\S+)", s)
+        if m:
+            current = "" if m.group(1).startswith("--") else m.group(1)
+            cmds.setdefault(current, set())
+        if current == "HARDWARE":
+            hardware |= set(re.findall(r"\[(--[A-Za-z][A-Za-z0-9-]*)", s))
+            continue
+        if current is None or not s:
+            continue
+        cmds[current] |= set(re.findall(r"--[A-Za-z][A-Za-z0-9-]*", s))
+        if "[HARDWARE]" in s:
+            cmds[current].add("HARDWARE")
+    for flags in cmds.values():
+        if "HARDWARE" in flags:
+            flags.discard("HARDWARE")
+            flags |= hardware
+    return cmds
+
+
+def _subparsers():
+    ap = cli.build_parser()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    return ap, sub.choices
+
+
+def _flags(parser):
+    return {o for a in parser._actions for o in a.option_strings if o not in ("-h", "--help")}
+
+
+def test_readme_usage_lists_every_command_and_flag_and_no_other():
+    ap, subs = _subparsers()
+    readme = readme_commands()
+    assert set(readme) - {""} == set(subs), "commands in README vs parsers"
+    assert readme[""] == _flags(ap) == {"--version"}
+    for name, parser in subs.items():
+        have = _flags(parser)
+        assert have - readme[name] == set(), f"{name}: flags missing from the README usage block"
+        assert readme[name] - have == set(), f"{name}: README lists flags that do not exist"
+
+
+def test_every_flag_and_command_has_help():
+    ap, subs = _subparsers()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    assert all(a.help for a in sub._choices_actions), "a command without help"
+    for name, parser in subs.items():
+        for a in parser._actions:
+            assert a.help and a.help.strip(), f"{name} {a.option_strings or a.dest}: no help text"
+
+
+def test_help_shows_defaults_and_choices(capsys):
+    assert cli.main(["simulate", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    assert "(default: 20.0)" in out and "(default: circle)" in out and "(default: eq51)" in out
+    assert "{circle,square,unicycle}" in out and "{arc,pid}" in out and "{eq51,eq50}" in out
+    assert "nonholonomic" in out  # unicycle is explained
+    assert "ukjax params" in out  # --set points to the names
+    assert cli.main(["tune", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "{mean,cvar,max}" in out and "{auto,reverse,forward}" in out
+    assert "(default: 100)" in out and "(default: 0.05)" in out
+
+
+def test_top_level_description_and_version(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "argparse" not in out and "Udwadia-Kalaba" in out
+    assert cli.DESCRIPTION.replace("et al.", "et al").count(". ") == 0 and cli.DESCRIPTION.endswith(".")  # one sentence
+    for cmd in ("simulate", "compare", "params", "bounds"):
+        assert cmd in out
+    from ukjax import __version__
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"ukjax {__version__}"
+
+
+def test_choices_match_the_core():
+    from ukjax import params, sim, tune, trajectory
+    assert cli.GAMMAS == sim.GAMMAS
+    assert cli.WORST == tune.FLAVOURS
+    assert set(cli.GRADS) == {"auto", *tune.GRAD_MODES}
+    assert tuple(params.DEFAULT_DT) == tuple(trajectory.BUILTIN)
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["simulate", "--trajectory", "triangle", "--out", "x"], "unknown trajectory 'triangle'"),
+    (["simulate", "--gamma", "eq49", "--out", "x"], "--gamma must be one of eq51, eq50"),
+    (["tune", "--grad", "sideways", "--out", "x"], "--grad must be auto, reverse or forward"),
+    (["simulate", "--bogus", "--out", "x"], "unrecognized arguments"),
+])
+def test_usage_errors_are_one_line_exit_2(capsys, tmp_path, monkeypatch, argv, msg):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and msg in err and "see --help" in err, err
+    assert not (tmp_path / "x").exists()
