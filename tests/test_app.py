@@ -68,7 +68,7 @@ def test_rewrite_takes_the_umask_and_replaces_atomically(tmp_path, umask):
 
 def test_bounds_run_prints_the_core_json(capsys):
     p = default_params("circle", t_s=1.0)
-    assert app_bounds.run(T=1.5, set=["t_s=1"], check=True) == 0
+    assert app_bounds.run(T=1.5, set=["t_s=1"], check=True, as_json=True) == 0
     out = json.loads(capsys.readouterr().out)
     ref = json.loads(json.dumps(core_bounds.compute_bounds(p, "circle", T=1.5, check=True)))
     assert out == ref

@@ -140,8 +140,40 @@ def _param_name(name, table):
     return name
 
 
+#: the most rollouts one sweep may hold (row indices are int64; far beyond any machine's memory)
+MAX_ROLLOUTS = 2 ** 40
+
+
+def _axis_len(v) -> int:
+    """The length a [grid] entry will have, before its values are built (1 when malformed:
+    _grid_axis reports it)."""
+    if isinstance(v, list):
+        return max(1, len(v))
+    if isinstance(v, dict):
+        num = v.get("num")
+        if isinstance(num, int) and not isinstance(num, bool) and num >= 1:
+            return num
+    return 1
+
+
+def _sorted_unique(name, vals):
+    """Grid values in increasing order (rows, results and heatmaps are keyed by the sorted axis);
+    a value given twice is an error (the same rollouts twice, overlapping heatmap cells)."""
+    order = np.sort(vals)
+    same = order[1:] == order[:-1]
+    if same.any():
+        raise ValueError(f"[grid] {name}: the value {float(order[1:][same][0]):g} is given more than once")
+    return order
+
+
 def _grid_axis(name, v):
-    """(values, is_log) of one [grid] entry: a list of numbers or {start, stop, num, scale}."""
+    """(values, is_log) of one [grid] entry: a list of numbers or {start, stop, num, scale}.
+    The values come back sorted (increasing); repeated values are an error."""
+    vals, is_log = _grid_values(name, v)
+    return _sorted_unique(name, vals), is_log
+
+
+def _grid_values(name, v):
     if isinstance(v, list):
         if not v:
             raise ValueError(f"[grid] {name}: empty list")
@@ -258,8 +290,11 @@ def _heatmap(i, h, grid):
             raise ValueError(f"[[heatmap]] {i + 1}: at.{name} = {v} is not a value of the grid")
         at_idx[name] = int(hit[0])
     name = h.get("name", f"heatmap_{i + 1}_{metric}_{y}_vs_{x}")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\") or name.startswith("."):
+    if (not isinstance(name, str) or not name or any(c in name for c in "/\\") or name.startswith(".")
+            or any(ord(c) < 32 or ord(c) == 127 for c in name)):
         raise ValueError(f"[[heatmap]] {i + 1}: name must be a plain file name, got {name!r}")
+    if len(name.encode("utf-8", "surrogatepass")) > 200:
+        raise ValueError(f"[[heatmap]] {i + 1}: name is too long ({len(name)} characters; at most 200 bytes)")
     return dict(x=x, y=y, metric=metric, reduce=reduce, at=at_idx, name=name)
 
 
@@ -291,7 +326,7 @@ def _warn_unused(cfg: Config, fixed: dict, grid: dict, random: Optional[dict]) -
 
 
 def parse_toml(text: str, *, source: str = "spec", T: Optional[float] = None,
-               dt: Optional[float] = None, hardware: Optional[dict] = None) -> Spec:
+               dt: Optional[float] = None, hardware: Optional[dict] = None, budget=None) -> Spec:
     """Parse and validate the TOML text of a sweep spec (see ``parse_spec``).
 
     Args:
@@ -302,7 +337,7 @@ def parse_toml(text: str, *, source: str = "spec", T: Optional[float] = None,
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{source} is not valid TOML: {err}") from None
-    return parse_spec(data, T=T, dt=dt, text=text, hardware=hardware)
+    return parse_spec(data, T=T, dt=dt, text=text, hardware=hardware, budget=budget)
 
 
 def _hardware_settings(sw: dict, hardware: Optional[dict]) -> dict:
@@ -350,7 +385,7 @@ def _needs(fixed: dict, values: dict, trajectory) -> tuple:
 
 
 def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = None,
-               text: Optional[str] = None, hardware: Optional[dict] = None) -> Spec:
+               text: Optional[str] = None, hardware: Optional[dict] = None, budget=None) -> Spec:
     """Validate a sweep spec given as a dict of its tables.
 
     Args:
@@ -360,6 +395,9 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
       text: the TOML text the dict came from, if any (kept in Spec.text).
       hardware: {control_period, delay, saturation, anti_windup} overriding [sweep] (the
         command's flags; None values are ignored). A flag for a [grid] axis is an error.
+      budget: optional callable(n_rollouts, n_axes) that raises ValueError when the sweep is too
+        big; called before any array of the grid or the samples is built (the shell's
+        memory and disk estimate). Beyond MAX_ROLLOUTS a spec is refused in any case.
     Returns:
       Spec; Spec.warnings lists what is valid but probably not meant (unused parameters).
     Raises:
@@ -400,6 +438,14 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     for name, t in (("fixed", fixed_t), ("grid", grid_t)):
         if not isinstance(t, dict):
             raise ValueError(f"spec: [{name}] must be a table")
+    # the size first: nothing as big as the sweep is built before it is known to fit
+    n_random = rand_t.get("n") if isinstance(rand_t, dict) else None
+    n_random = n_random if isinstance(n_random, int) and not isinstance(n_random, bool) and n_random >= 1 else 1
+    n_total = math.prod(_axis_len(v) for v in grid_t.values()) * n_random
+    if n_total > MAX_ROLLOUTS:
+        raise ValueError(f"spec: {float(n_total):.3g} rollouts is more than a sweep can hold (at most 2^40)")
+    if budget is not None:
+        budget(n_total, len(grid_t))
     fixed = {_param_name(k, "fixed"): _num(v, f"[fixed] {k}") for k, v in fixed_t.items()}
     grid, log_axes = {}, []
     for k, v in grid_t.items():

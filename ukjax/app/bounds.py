@@ -42,11 +42,18 @@ def run(trajectory="circle", gains=None, set=None, T=20.0, dt=None, x32=False, d
       cli.py before this runs); d_bar (eq. 49, None: 2 R); check (compare with the rollout).
     Raises: ValueError with a one-line message for bad input.
     """
-    _, p = common.resolve_run("bounds", trajectory, "arc", gains, set)
+    warnings = []  # printed once every check has passed
+    _, p = common.resolve_run("bounds", trajectory, "arc", gains, set, warnings=warnings)
+    from ..sim import Config
+    from . import budget
+    cfg = Config(trajectory=trajectory, controller="arc", T=T, dt=dt)  # bad T, dt: one line
+    budget.check(f"bounds (T = {T:g} s: {cfg.n_steps:.3g} steps, each recorded)",
+                 memory=budget.bounds_bytes(cfg.n_steps), hint="shorten --T or raise --dt")
+    budget.check_steps(cfg.n_steps, "bounds")
     note = hardware_note(p, gains)
-    if note:
-        messages.warn("bounds", note)
     res = core.compute_bounds(p, trajectory, T=T, dt=dt, d_bar=d_bar, check=check)
+    for msg in warnings + ([note] if note else []):
+        messages.warn("bounds", msg)
     if as_json:
         print(json.dumps(_for_the_command_line(res), indent=2, allow_nan=True))
     else:  # the table for people (app/bounds_table.py)

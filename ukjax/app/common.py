@@ -119,7 +119,8 @@ def resolve_controller(controller, gains_controller, gains_path=None) -> str:
     return controller or gains_controller or DEFAULT_CONTROLLER
 
 
-def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused: bool = True):
+def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused: bool = True,
+                warnings: list | None = None):
     """Resolve a command's parameters. Returns (controller, Params).
 
     Args:
@@ -127,7 +128,12 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
       trajectory: trajectory name; controller: --controller or None (then the gains file's, or arc).
       gains: gains file path or None; sets: the --set items.
       warn_unused: warn (after validation) about parameters the controller ignores.
+      warnings: a list that receives the warnings instead of printing them, for a command that
+        checks more before it may warn (bad input: one error line, no warning before it).
     """
+    def warn(msg):
+        warnings.append(msg) if warnings is not None else messages.warn(cmd, msg)
+
     dup_keys, repeated = [], []
     gains_controller, overrides = read_gains(gains, dup_keys) if gains else (None, {})
     ctrl = resolve_controller(controller, gains_controller, gains)
@@ -135,13 +141,13 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
     p = P.default_params(trajectory, **overrides)
     # warnings after validation (bad input: one error line, no warning before it)
     if dup_keys:
-        messages.warn(cmd, f"gains file {gains!r} gives {', '.join(sorted(set(dup_keys)))} more than once; "
+        warn(f"gains file {gains!r} gives {', '.join(sorted(set(dup_keys)))} more than once; "
                            "the last value is used")
     for name in repeated:
-        messages.warn(cmd, f"--set {name} given more than once; the last value ({overrides[name]:g}) is used")
+        warn(f"--set {name} given more than once; the last value ({overrides[name]:g}) is used")
     if warn_unused:
         unused = P.unused_params(ctrl, overrides)
         if unused:
-            messages.warn(cmd, f"{', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
+            warn(f"{', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
                                f"the {ctrl} controller (set, but ignored)")
     return ctrl, p

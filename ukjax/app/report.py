@@ -13,7 +13,7 @@ import time
 import jax
 import numpy as np
 
-from . import common, files
+from . import common, files, messages
 from ..params import Params, default_params
 from ..sim import Config, check_run, simulate
 
@@ -88,7 +88,10 @@ def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = No
     files.ensure_dir(out)
     files.write_npz(os.path.join(out, "trajectory.npz"), **res.record)
     rec = dict(res.record, t_s=float(p.t_s))
-    write_rollout_figures(out, {cfg.controller: rec}, cfg)
+    import warnings
+    with warnings.catch_warnings(), np.errstate(all="ignore"):  # a diverged run's huge values draw quietly
+        warnings.simplefilter("ignore", RuntimeWarning)
+        write_rollout_figures(out, {cfg.controller: rec}, cfg)
     files.write_json(os.path.join(out, "metrics.json"), {**res.metrics, "config": config_dict(cfg, p)})
     return res.metrics
 
@@ -135,7 +138,8 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
     cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
                  T=T, dt=dt)
     cfg = dataclasses.replace(cfg, record_every=_record_every(record_every, cfg.n_steps))
-    ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set)
+    warnings = []  # printed once every check has passed
+    ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set, warnings=warnings)
     hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
                                  saturation=saturation, anti_windup=anti_windup)
     cfg = dataclasses.replace(cfg, controller=ctrl, **hw)
@@ -148,6 +152,8 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
     budget.check_steps(cfg.n_steps, "simulate")
     fp = _fingerprint({"config": config_dict(cfg, p), "record_every": cfg.record_every})
     with files.locked_output(out, "simulate", fp, overwrite=overwrite) as folder:
+        for msg in warnings:
+            messages.warn("simulate", msg)
         with folder.staging() as stage:
             metrics = run_simulate(cfg, p, stage)
             folder.commit(stage)

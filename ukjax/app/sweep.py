@@ -16,6 +16,9 @@ a shipped spec; ``run(...)`` is the command.
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import math
 import os
 import platform
@@ -27,6 +30,7 @@ import numpy as np
 
 from .. import specs
 from .. import sweep as core
+from . import budget as _budget
 from . import files, messages
 
 CMD = "sweep"
@@ -67,21 +71,35 @@ def read_spec_text(path: str) -> str:
 
 
 def load_spec(spec, T: Optional[float] = None, dt: Optional[float] = None,
-              hardware: Optional[dict] = None) -> core.Spec:
+              hardware: Optional[dict] = None, budget=None) -> core.Spec:
     """A validated Spec from a TOML file path, a dict of the same tables, or a Spec (returned as is).
 
     Args:
       T, dt: override [sweep] T and dt (used by ``ukjax reproduce``).
       hardware: {control_period, delay, saturation, anti_windup} overriding [sweep] (the
         command's flags; None values are ignored).
+      budget: callable(n_rollouts, n_axes) refusing a sweep too big (``sweep_budget``), called
+        before the grid is built.
     Raises:
       ValueError: one line naming the problem.
     """
     if isinstance(spec, core.Spec):
         return spec
     if isinstance(spec, dict):
-        return core.parse_spec(spec, T=T, dt=dt, hardware=hardware)
-    return core.parse_toml(read_spec_text(spec), source=f"spec {str(spec)!r}", T=T, dt=dt, hardware=hardware)
+        return core.parse_spec(spec, T=T, dt=dt, hardware=hardware, budget=budget)
+    return core.parse_toml(read_spec_text(spec), source=f"spec {str(spec)!r}", T=T, dt=dt, hardware=hardware,
+                           budget=budget)
+
+
+def sweep_budget(out_dir: str, sensitivity: bool = False, itemsize: int = 8):
+    """A budget for load_spec: refuse (one line, with the estimate) a sweep whose results cannot
+    be held in memory while assembled, or written to the free disk at out_dir."""
+    def check(n: int, n_axes: int):
+        n_out = len(core.FLOAT_METRICS) + len(core.FLAGS) + (len(core.FLOAT_METRICS) * n_axes if sensitivity else 0)
+        mem, disk = _budget.sweep_bytes(n, n_out, n_out + n_axes + 2, itemsize)
+        _budget.check(f"the sweep ({float(n):.3g} rollouts x {n_out} outputs)", memory=mem, disk=disk,
+                      path=out_dir, hint="use a smaller grid or [random] n")
+    return check
 
 
 # ---------------------------------------------------------------- chunk files and resume
@@ -95,41 +113,84 @@ def _load_npz(path):
         return {k: z[k] for k in z.files}
 
 
+def _checksum(arrays: dict) -> str:
+    """sha256 of a chunk's outputs (names, dtypes, shapes and bytes), stored in the chunk."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        v = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{v.dtype.str}|{v.shape}|".encode())
+        h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def _read_chunk(path):
+    """(arrays, None) for a whole chunk, or (None, reason) for a damaged one: every member is read
+    (zip CRC-32) and the stored checksum of the outputs compared."""
+    try:
+        z = _load_npz(path)
+    except Exception as err:  # BadZipFile, EOFError, OSError, ValueError, ...: all mean damaged
+        return None, (str(err).splitlines() or [type(err).__name__])[0] or type(err).__name__
+    try:
+        start, stop, fp = int(z["__start"]), int(z["__stop"]), str(z["__fingerprint"])
+    except (KeyError, ValueError, TypeError):
+        return None, "not a chunk of ukjax sweep"
+    outputs = {k: v for k, v in z.items() if not k.startswith("__")}
+    if "__sha256" in z and str(z["__sha256"]) != _checksum(outputs):
+        return None, "checksum mismatch"
+    if not outputs or any(v.shape != (stop - start,) for v in outputs.values()):
+        return None, "wrong shape"
+    return dict(outputs, __start=start, __stop=stop, __fingerprint=fp), None
+
+
 def _read_state(out_dir):
-    import json
+    """(state, None) or (None, why): the chunk layout of an earlier run of this folder."""
     path = os.path.join(out_dir, "chunks", "state.json")
     if not os.path.exists(path):
-        return None
+        return None, "is missing"
     try:
-        with open(path, encoding="utf-8") as f:
-            state = json.load(f)
-        if not isinstance(state, dict):
-            raise ValueError
-        return state
-    except (OSError, ValueError):
-        raise ValueError(f"--resume: {path!r} is unreadable; not a sweep folder of this tool?") from None
+        with open(path, "rb") as f:
+            state = json.loads(f.read().decode("utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return None, "is unreadable"
+    rows = state.get("chunk_rows") if isinstance(state, dict) else None
+    if not isinstance(rows, int) or isinstance(rows, bool) or rows < 1:
+        return None, "has no valid chunk_rows"
+    if not isinstance(state.get("fingerprint"), str):
+        return None, "has no fingerprint"
+    return state, None
 
 
-def _chunk_done(out_dir, i, fp, start, stop):
-    path = _chunk_file(out_dir, i)
-    if not os.path.exists(path):
-        return False
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return str(z["__fingerprint"]) == fp and int(z["__start"]) == start and int(z["__stop"]) == stop
-    except (OSError, ValueError, KeyError):
-        return False  # a damaged chunk is simply run again
+def _rebuild_rows(spec, out_dir, fp):
+    """The chunk size of the chunks already in out_dir/chunks (for a state.json that is missing
+    or damaged), or None when none is usable. Raises ValueError when they fit no one layout."""
+    d = os.path.join(out_dir, "chunks")
+    found = {}
+    for name in sorted(os.listdir(d)) if os.path.isdir(d) else []:
+        if name.startswith("chunk_") and name.endswith(".npz"):
+            z, _ = _read_chunk(os.path.join(d, name))
+            if z is not None and z["__fingerprint"] == fp:
+                found[name] = (z["__start"], z["__stop"])
+    if not found:
+        return None, 0
+    rows = max(b - a for a, b in found.values())
+    ranges = chunk_ranges(spec, rows)
+    for name, ab in found.items():
+        i = int(name[6:-4])
+        if i >= len(ranges) or tuple(ranges[i]) != ab:
+            raise ValueError(f"--resume: {os.path.join(d, 'state.json')!r} is missing or damaged and the "
+                             "chunks there fit no one layout; use another --out")
+    return rows, len(found)
 
 
 def assemble(spec: core.Spec, out_dir: str, n_chunks: int, rows: int, samples=None) -> dict:
-    """Read the chunk files back into arrays shaped like the sweep (results.npz layout)."""
+    """Read the chunk files back into arrays shaped like the sweep (results.npz layout): one
+    flat array per output, filled chunk by chunk (the results are held once)."""
     flat = None
     for i in range(n_chunks):
         path = _chunk_file(out_dir, i)
-        try:
-            z = _load_npz(path)
-        except (OSError, ValueError) as err:
-            raise OSError(f"cannot read chunk file {path!r}: {err}") from None
+        z, why = _read_chunk(path)
+        if z is None:
+            raise OSError(f"cannot read chunk file {path!r}: {why}")
         out = {k: v for k, v in z.items() if not k.startswith("__")}
         if flat is None:
             flat = {k: np.empty(spec.n, dtype=v.dtype) for k, v in out.items()}
@@ -177,63 +238,135 @@ def chunk_ranges(spec: core.Spec, rows: int) -> list:
             for g in range(len(spec.groups)) for j in range(per_group)]
 
 
+def output_names(spec: core.Spec, sensitivity: bool = False) -> list:
+    """The top-level names a finished sweep writes in its folder (meta.json last)."""
+    names = ["results.npz", "results.csv", "spec.toml" if spec.text is not None else "spec.json"]
+    names += [stem + ".png" for h in spec.heatmaps for stem, _ in core.heatmap_outputs(spec, h, sensitivity)]
+    return names + ["chunks", "meta.json"]
+
+
+def _rate(rate) -> str:
+    if not rate:
+        return "nothing left to run"
+    for unit, k in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
+        if rate >= k:
+            return f"{rate / k:.3g} {unit} rollout-steps/s"
+    return f"{rate:.3g} rollout-steps/s"
+
+
 def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int] = None,
              chunk: Optional[int] = None, sensitivity: bool = False, progress: bool = True,
              T: Optional[float] = None, dt: Optional[float] = None, log=None,
-             hardware: Optional[dict] = None) -> SweepResult:
+             hardware: Optional[dict] = None, overwrite: bool = False, warn=None) -> SweepResult:
     """Run a sweep spec and write results.npz, results.csv, meta.json, heatmaps and the spec copy.
 
     Args:
       spec: TOML path, dict, or a Spec from ``load_spec`` / ``core.parse_spec``.
-      out_dir: output folder (created).
-      resume: skip the chunks already in out_dir/chunks (same spec required).
+      out_dir: output folder (created; held with files.locked_output for the whole run).
+      resume: skip the chunks already in out_dir/chunks (same spec required); every chunk is
+        checked (zip CRC and the stored checksum) and a damaged one is run again (``warn``).
+        A missing or damaged chunks/state.json is rebuilt from the chunks; nothing is deleted.
       devices, chunk: devices to shard over and rollouts per device per chunk (batch.py).
       sensitivity: also d metric / d grid parameter at every point (forward mode).
       progress: tqdm bar on stderr.
       T, dt: override the spec's horizon and step.
-      log: callable for one-line messages (default: none).
+      log: callable for one-line messages (default: none); warn: for warnings (default: log).
       hardware: {control_period, delay, saturation, anti_windup} overriding the spec's [sweep].
+      overwrite: replace another run's outputs in out_dir (only the files ukjax writes).
     Returns:
       SweepResult(spec, arrays, meta, figures).
+    Raises:
+      ValueError / OSError (one line) before any compute for a bad spec, a sweep too big for the
+      memory or the disk, a bad output name, a folder in use or holding another run.
+    Files: the chunks are written atomically and durably; results, heatmaps and the spec copy
+    after the compute; meta.json last: a folder without meta.json holds no finished sweep.
     """
     import jax
     from .. import batch
 
     t_start = time.perf_counter()
-    spec = load_spec(spec, T=T, dt=dt, hardware=hardware)
+    warn = warn or log
+    itemsize = 8 if jax.config.jax_enable_x64 else 4
+    was_spec = isinstance(spec, core.Spec)
+    spec = load_spec(spec, T=T, dt=dt, hardware=hardware, budget=sweep_budget(out_dir, sensitivity, itemsize))
+    if was_spec:
+        sweep_budget(out_dir, sensitivity, itemsize)(spec.n, len(spec.grid))
     n_dev = batch.device_mesh(devices).size
     chunk = core.even_chunk(spec.group_size, chunk, n_dev, batch.DEFAULT_CHUNK)
     files.check_writable(out_dir)
+    for name in output_names(spec, sensitivity):
+        files.check_name(out_dir, name, "output name")
     fp = core.fingerprint(spec, sensitivity)
-    state = _read_state(out_dir) if resume else None
-    if state is not None and state.get("fingerprint") != fp:
-        raise ValueError(f"--resume: {out_dir!r} holds a sweep of a different spec, precision or "
-                         "--sensitivity setting; use another --out")
+    writer = jax.process_index() == 0
+    held = (files.locked_output(out_dir, CMD, fp, overwrite=overwrite) if writer
+            else contextlib.nullcontext(None))
+    with held as folder:
+        return _run_held(spec, out_dir, folder, fp, writer, resume=resume, devices=devices, chunk=chunk,
+                         n_dev=n_dev, sensitivity=sensitivity, progress=progress, log=log, warn=warn,
+                         t_start=t_start)
+
+
+def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_dev, sensitivity,
+              progress, log, warn, t_start):
+    import jax
+    from .. import batch
+
+    for msg in spec.warnings if warn else ():  # after every check: bad input gives no warning first
+        warn(msg)
+    chunks_dir = os.path.join(out_dir, "chunks")
+    meta_path = os.path.join(out_dir, "meta.json")
+    if writer and os.path.exists(meta_path):
+        os.remove(meta_path)  # meta.json marks a finished run: not while this one runs
+    state = None
+    rows = None
+    if resume:
+        state, why = _read_state(out_dir)
+        if state is not None and state.get("fingerprint") != fp:
+            raise ValueError(f"--resume: {out_dir!r} holds a sweep of a different spec, precision or "
+                             "--sensitivity setting; use another --out")
+        if state is not None:
+            rows = int(state["chunk_rows"])
+        else:
+            rows, n_found = _rebuild_rows(spec, out_dir, fp)
+            if n_found and warn:
+                warn(f"{os.path.join(chunks_dir, 'state.json')!r} {why}: rebuilt from the {n_found} "
+                     "chunks already there")
     wrt = core.sensitivity_params(spec) if sensitivity else ()
     runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
-    rows = int(state["chunk_rows"]) if state is not None else runner.rows
+    if rows is None:
+        rows = runner.rows
     if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
         chunk = math.ceil(rows / n_dev)
         runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
-    writer = jax.process_index() == 0
-    chunks_dir = os.path.join(out_dir, "chunks")
     if writer:
         files.ensure_dir(chunks_dir)
-        if state is None:  # a fresh run: clear the chunks of an older sweep in this folder
+        if not resume:  # a fresh run of this same run (or after --overwrite): its own old chunks go
             for f in os.listdir(chunks_dir):
                 if f.startswith("chunk_") and f.endswith(".npz"):
                     os.remove(os.path.join(chunks_dir, f))
+        if state is None:
             files.write_json(os.path.join(chunks_dir, "state.json"),
                              {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
     n, samples = spec.n, core.sample_random(spec.random) if spec.random else None
     ranges = chunk_ranges(spec, rows)
     n_chunks = len(ranges)
-    done = {i for i, (a, z) in enumerate(ranges) if resume and _chunk_done(out_dir, i, fp, a, z)}
+    done = set()
+    if resume:
+        for i, (a, z) in enumerate(ranges):
+            path = _chunk_file(out_dir, i)
+            if not os.path.exists(path):
+                continue
+            c, why = _read_chunk(path)
+            if c is not None and (c["__fingerprint"], c["__start"], c["__stop"]) == (fp, a, z):
+                done.add(i)
+            elif warn:
+                warn(f"chunk {path!r} is damaged ({why or 'another layout'}); running it again")
     if done and log:
         log(f"resuming: {len(done)} of {n_chunks} chunks already done")
     t_run = time.perf_counter()
     computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
-    bar = _Bar(sum(z - a for i, (a, z) in enumerate(ranges) if i not in done), progress)
+    todo = sum(z - a for i, (a, z) in enumerate(ranges) if i not in done)
+    bar = _Bar(todo, progress)
     base = core.base_params(spec)
     size = spec.group_size
     try:
@@ -249,8 +382,14 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
             bar.update(stop - start)
             if first is None:
                 first = (computed, time.perf_counter() - t_run)
+                if log and todo > computed:
+                    left = first[1] * (todo - computed) / computed
+                    log(f"first chunk: {first[1]:.3g} s; at most about {left:.3g} s left "
+                        "(the first chunk includes compiling)")
             if writer:
-                extra = {"__fingerprint": np.array(fp), "__start": np.array(start), "__stop": np.array(stop)}
+                outputs = {k: np.asarray(v) for k, v in outputs.items()}
+                extra = {"__fingerprint": np.array(fp), "__start": np.array(start), "__stop": np.array(stop),
+                         "__sha256": np.array(_checksum(outputs))}
                 files.write_npz(_chunk_file(out_dir, i), **outputs, **extra)
     finally:
         bar.close()
@@ -280,13 +419,34 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
     }
     figures = []
     if writer:
-        write_results(spec, out_dir, arrays, meta, samples)
-        figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
-        meta["wall_s"] = time.perf_counter() - t_start
-        if computed:
-            meta["rollout_steps_per_s"] = steps / meta["wall_s"]
-        files.write_json(os.path.join(out_dir, "meta.json"), meta)
+        names = output_names(spec, sensitivity)
+        try:
+            write_results(spec, out_dir, arrays, meta, samples)
+            figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
+            meta["wall_s"] = time.perf_counter() - t_start
+            if computed:
+                meta["rollout_steps_per_s"] = steps / meta["wall_s"]
+            files.write_json(meta_path, meta)  # last: marks a finished run
+        except BaseException:
+            # no partial results: what this stage wrote goes (the chunks stay, for --resume)
+            for name in names:
+                p = os.path.join(out_dir, name)
+                if name != "chunks" and os.path.isfile(p):
+                    os.remove(p)
+            raise
+        folder.finish(names)
     return SweepResult(spec, arrays, meta, figures)
+
+
+def read_results(out_dir: str) -> tuple:
+    """(arrays, meta) of a finished sweep in out_dir; ValueError when meta.json (written last)
+    is missing: the sweep did not finish (run it again with --resume)."""
+    meta_path = os.path.join(out_dir, "meta.json")
+    if not os.path.exists(meta_path):
+        raise ValueError(f"{out_dir!r} holds no finished sweep (no meta.json); finish it with --resume")
+    with open(meta_path, encoding="utf-8") as f:
+        meta = json.load(f)
+    return _load_npz(os.path.join(out_dir, "results.npz")), meta
 
 
 # ---------------------------------------------------------------- results files and figures
@@ -353,18 +513,21 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
 # ---------------------------------------------------------------- the command
 
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
-        no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None):
+        no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None,
+        overwrite=False):
     """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]
     [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]``.
 
     x32 is applied by cli.py before JAX starts (accepted here so that every flag can be passed).
     The hardware flags override the spec's [sweep] keys of the same names (None: not given).
-    Returns None (exit 0); user errors raise ValueError or OSError with a one-line message.
+    overwrite: replace another run's outputs in out (only the files ukjax writes).
+    Returns None (exit 0); user errors raise ValueError or OSError with a one-line message,
+    before any warning and any compute.
     """
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
     try:
-        parsed = load_spec(spec, hardware=hardware)
+        parsed = load_spec(spec, hardware=hardware, budget=sweep_budget(out, sensitivity, 4 if x32 else 8))
         if chunk is not None:
             core.even_chunk(1, chunk, 1, 1)  # validate before anything is created
         if devices is not None:
@@ -372,13 +535,11 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
             batch.device_mesh(devices)
     except ValueError as err:
         raise ValueError(_flag_words(str(err))) from None
-    for msg in parsed.warnings:
-        messages.warn(CMD, msg)
     res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
-                   progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"))
+                   progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
+                   warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
     m = res.meta
-    rate = m["rollout_steps_per_s"]
-    rate_s = f"{rate / 1e6:.2f} M rollout-steps/s" if rate else "nothing left to run"
+    rate_s = _rate(m["rollout_steps_per_s"])
     chat = f", {m['n_chattering']} chattering" if m.get("n_chattering") else ""
     print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged{chat}) "
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
