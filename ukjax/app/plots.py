@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 # --- rollouts: simulate and reproduce (report.py) ---
-STYLES = {"ideal": dict(color="k", ls="--", lw=1.2), "arc": dict(color="tab:red", lw=1.4),
+STYLES = {"ideal": dict(color="k", ls=(0, (4, 3)), lw=1.3, zorder=5), "arc": dict(color="tab:red", lw=1.4),
           "pid": dict(color="tab:blue", lw=1.2, alpha=0.9)}
 LABELS = {"ideal": "ideal trajectory", "arc": "adaptive robust control", "pid": "PID control"}
 
@@ -26,12 +26,13 @@ def path_figure(records, title=""):
     """The robot centre in the plane (paper Figs. 2 and 10). records: {name: record dict}."""
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
     first = next(iter(records.values()))
-    st, lb = _style("ideal")
-    ax.plot(first["x_d"][:, 0], first["x_d"][:, 1], label=lb, **st)
     for name, rec in records.items():
         st, lb = _style(name)
         ax.plot(rec["q"][:, 0], rec["q"][:, 1], label=lb, **st)
         ax.plot(rec["q"][0, 0], rec["q"][0, 1], "o", color=st.get("color"), ms=4)
+    st, lb = _style("ideal")  # drawn last, dashed on top: the robots' paths hide it otherwise
+    ax.plot(first["x_d"][:, 0], first["x_d"][:, 1], label=lb, **st)
+    ax.plot(first["x_d"][0, 0], first["x_d"][0, 1], "s", color="k", ms=4, zorder=6, label="start of the ideal path")
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -46,10 +47,14 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
 
     Args: records {name: record}; axis 0 (X) or 1 (Y); zoom (t0, t1) window of the inset [s].
     """
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
     first = next(iter(records.values()))
     t = first["t"]
-    series = [("ideal", t, first["x_d"][:, axis])] + [(n, r["t"], r["q"][:, axis]) for n, r in records.items()]
+    with_zoom = bool(zoom) and t[-1] > zoom[1]
+    if with_zoom:  # the zoom is a panel of its own, beside the curve rather than over it
+        fig, (ax, ins) = plt.subplots(1, 2, figsize=(8.4, 3.8), gridspec_kw=dict(width_ratios=(3, 1)))
+    else:
+        fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    series = [(n, r["t"], r["q"][:, axis]) for n, r in records.items()] + [("ideal", t, first["x_d"][:, axis])]
     for name, tt, v in series:
         st, lb = _style(name)
         ax.plot(tt, v, label=lb, **st)
@@ -59,15 +64,17 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
     ax.set_title(title or f"{name}-axis trajectory of the centre point")
-    if zoom and t[-1] > zoom[1]:
-        ins = ax.inset_axes([0.62, 0.62, 0.35, 0.33])
+    if with_zoom:
         for nm, tt, v in series:
             st, _ = _style(nm)
             sel = (tt >= zoom[0]) & (tt <= zoom[1])
             ins.plot(tt[sel], v[sel], **st)
-        ins.set_title(f"zoom {zoom[0]:g}-{zoom[1]:g} s", fontsize=7)
-        ins.tick_params(labelsize=6)
+        ins.set_title(f"zoom, t = {zoom[0]:g}-{zoom[1]:g} s", fontsize=9)
+        ins.set_xlabel("t [s]")
+        ins.tick_params(labelsize=8)
         ins.grid(alpha=0.3)
+        ax.axvspan(zoom[0], zoom[1], color="0.9", zorder=0)
+        fig.tight_layout()
     return fig
 
 
@@ -78,7 +85,7 @@ def voltage_figure(records, title=""):
         for name, rec in records.items():
             st, lb = _style(name)
             ax.plot(rec["t"], rec["U"][:, i], label=lb, **st)
-        ax.set_ylabel(f"U_{'ABC'[i]} [V]")
+        ax.set_ylabel(f"$U_{'ABC'[i]}$ [V]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
@@ -116,10 +123,13 @@ def error_figure(records, title="", t_s=None):
         axes[1].semilogy(rec["t"], np.maximum(en, 1e-12), label=lb, **st)
     for ax in axes:
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("||e(t)|| [m]")
+        ax.set_ylabel(r"$\|e(t)\|$ [m]")
         ax.grid(alpha=0.3, which="both")
-        if t_s is not None:
-            ax.axvline(t_s, color="gray", lw=0.8, ls=":")
+        if t_s is not None:  # e_max and e_ss_rms are taken after t_s: say so on the line
+            ax.axvline(t_s, color="0.35", lw=1.0, ls=":",
+                       label=f"$t_s$ = {t_s:g} s (e_max, e_ss_rms after it)")
+            ax.annotate(f"$t_s$ = {t_s:g} s", xy=(t_s, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(3, -12), textcoords="offset points", fontsize=8, color="0.25")
     axes[0].legend(fontsize=8)
     axes[0].set_title(title or "Tracking error")
     axes[1].set_title("same, log scale")
@@ -127,18 +137,18 @@ def error_figure(records, title="", t_s=None):
 
 
 def alpha_figure(rec, title=""):
-    """The adaptive parameter alpha_tilde(t) (paper Fig. 7)."""
+    """The adaptive parameter alpha_tilde(t) (paper Fig. 7): title, axis and legend say alpha-tilde."""
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     a = rec["alpha"]
     for j in range(a.shape[1]):
         ax.plot(rec["t"], a[:, j], color="tab:red" if a.shape[1] == 1 else None,
-                label="alpha" if a.shape[1] == 1 else f"alpha_{j + 1}")
+                label=r"$\tilde\alpha$" if a.shape[1] == 1 else f"$\\tilde\\alpha_{j + 1}$")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("alpha_tilde [-]")
+    ax.set_ylabel(r"$\tilde\alpha$ [-]")
     ax.grid(alpha=0.3)
     if a.shape[1] > 1:
         ax.legend(fontsize=8)
-    ax.set_title(title or "Adaptive parameter")
+    ax.set_title(title or r"Adaptive parameter $\tilde\alpha(t)$")
     return fig
 
 # --- sweep heatmaps (app/sweep.py; panel data from ukjax.sweep.heatmap_panels) ---

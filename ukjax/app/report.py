@@ -70,10 +70,10 @@ def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None):
     save(plots.axis_figure(records, 1, zoom=zoom, title=f"{traj}: Y(t)"), "y")
     if "U" in names:
         save(plots.voltage_figure(records, title=f"{traj}: wheel voltages"), "U")
-    save(plots.error_figure(records, title=f"{traj}: tracking error ||e(t)||",
+    save(plots.error_figure(records, title=f"{traj}: tracking error $\\|e(t)\\|$",
                             t_s=next(iter(records.values())).get("t_s")), "e")
     if "arc" in records and "alpha" in names:
-        save(plots.alpha_figure(records["arc"], title=f"{traj}: adaptive parameter alpha(t)"), "alpha")
+        save(plots.alpha_figure(records["arc"], title=f"{traj}: adaptive parameter $\\tilde\\alpha(t)$"), "alpha")
     return written
 
 
@@ -192,7 +192,7 @@ FIG_NUMBERS = {
 FIG_CAPTIONS = {
     "fig02": "Trajectory of the robot centre point (circle)", "fig03": "X-axis trajectory of the centre point",
     "fig04": "Y-axis trajectory of the centre point", "fig05": "Control input (wheel voltages)",
-    "fig06": "Error comparison, ARC vs PID", "fig07": "Adaptive parameter alpha(t)",
+    "fig06": "Error comparison, ARC vs PID", "fig07": "Adaptive parameter alpha_tilde(t)",
     "fig08": "Effect of k_a and k_b on alpha_max", "fig09": "Effect of k_a and k_b on the mean error",
     "fig10": "Square trajectory tracking", "fig11": "X-axis trajectory (square)",
     "fig12": "Y-axis trajectory (square)", "fig13": "Tracking error (square)",
