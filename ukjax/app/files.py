@@ -95,9 +95,9 @@ def _fsync_file(path: str) -> None:
 
 def _named(err: OSError, path: str) -> OSError:
     """The same error, worded with the final file's name (not the temporary one)."""
-    if isinstance(err, OSError) and err.errno is not None:
-        return OSError(err.errno, f"cannot write {path!r}: {err.strerror or err}")
-    return OSError(f"cannot write {path!r}: {err}")
+    new = OSError(f"cannot write {path!r}: {err.strerror or err}")
+    new.errno = err.errno  # str(new) stays the message alone (no "[Errno 28]")
+    return new
 
 
 @contextlib.contextmanager
