@@ -29,13 +29,14 @@ def tuned_name(controller: str, Tc: float) -> str:
 
 
 def _tuned(controller: str, Tc: float):
-    """The shipped tuned gains for (controller, Tc), or None if none ships."""
+    """The shipped tuned gains for (controller, Tc) and the hardware settings they were tuned
+    under, or None if none ships."""
     try:
         path = specs.gains_file(tuned_name(controller, Tc))
     except ValueError:
         return None
     ctrl, values = common.read_gains(path)
-    return values
+    return values, common.resolve_hardware(path)
 
 
 def runs(T: float = 20.0, progress=None) -> dict:
@@ -58,7 +59,12 @@ def runs(T: float = 20.0, progress=None) -> dict:
                                                       default_params("circle", **hw))
             tuned = _tuned(c, Tc)
             if tuned is not None:
-                out[(Tc, c, "tuned")] = simulate(cfg, default_params("circle", **dict(tuned, **hw)))
+                values, settings = tuned
+                if (settings["control_period"], settings["delay"]) != (Tc, DELAY):
+                    raise ValueError(f"shipped gains {tuned_name(c, Tc)} were tuned under other settings: {settings}")
+                cfg_t = dataclasses.replace(cfg, saturation=settings["saturation"], anti_windup=settings["anti_windup"])
+                kind = "tuned" + ("+freeze" if settings["anti_windup"] == "freeze" else "")
+                out[(Tc, c, kind)] = simulate(cfg_t, default_params("circle", **dict(values, **hw)))
     return out
 
 
@@ -69,7 +75,7 @@ def _fmt(v):
 
 
 def markdown(res: dict, T: float) -> str:
-    order = {"default": 0, "default+freeze": 1, "tuned": 2}
+    order = {"default": 0, "default+freeze": 1, "tuned": 2, "tuned+freeze": 3}
     runs_ = sorted(res, key=lambda k: (k[0], k[1], order[k[2]]))
     head = ["control", "controller", "gains"] + [label for _, label in ROWS]
     lines = [f"## On hardware limits (circle, T = {T:g} s)", "",
@@ -95,7 +101,7 @@ def write(out: str, T: float = 20.0, progress=None) -> str:
     files.write_json(os.path.join(out, "hardware.json"),
                      {f"Tc={Tc:g} {c} {kind}": r.metrics for (Tc, c, kind), r in res.items()})
     recs = {}
-    for kind in ("default", "tuned"):
+    for kind in ("default", "tuned", "tuned+freeze"):
         for c in ("arc", "pid"):
             r = res.get((PERIODS[-1], c, kind))
             if r is not None:
