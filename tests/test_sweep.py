@@ -150,7 +150,8 @@ def test_specs_without_hardware_keep_their_config_and_fingerprint():
 
 def test_flag_metrics_are_not_heatmap_metrics():
     assert "chattering" not in sweep.FLOAT_METRICS and "diverged" not in sweep.FLOAT_METRICS
-    assert set(sweep.FLAGS) == {"chattering", "diverged"}
+    from ukjax.metrics import FLAG_METRICS
+    assert set(sweep.FLAGS) == set(FLAG_METRICS) >= {"chattering", "diverged"}
     for m in ("U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2"):
         assert m in sweep.FLOAT_METRICS and m in sweep.UNITS
 
@@ -304,10 +305,13 @@ def test_resume_gives_identical_results(done, tmp_path, monkeypatch):
 def test_resume_refuses_another_spec(done, tmp_path):
     _, out, _ = done
     other = _write(tmp_path, SPEC.replace("k_c = 6.0", "k_c = 7.0"))
-    before = {f: os.path.getmtime(os.path.join(out, f)) for f in os.listdir(out) if os.path.isfile(os.path.join(out, f))}
+    def stamps():  # the lock file records its holder at every try: not an output
+        return {f: os.path.getmtime(os.path.join(out, f)) for f in os.listdir(out)
+                if os.path.isfile(os.path.join(out, f)) and f != ".ukjax.lock"}
+    before = stamps()
     with pytest.raises(ValueError, match="different spec"):
         app_sweep.run_spec(other, out, chunk=2, progress=False, resume=True)
-    after = {f: os.path.getmtime(os.path.join(out, f)) for f in os.listdir(out) if os.path.isfile(os.path.join(out, f))}
+    after = stamps()
     assert before == after
 
 

@@ -343,7 +343,8 @@ class OutputFolder:
 
 
 @contextlib.contextmanager
-def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = False, outputs=()):
+def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = False, outputs=(),
+                  other: str = "another configuration", prefix: str = ""):
     """Hold the output folder ``out`` for command ``cmd`` of configuration ``fingerprint``.
 
     Creates the folder, takes an exclusive flock on out/.ukjax.lock (released by the kernel when
@@ -356,6 +357,7 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
 
     Args:
       outputs: extra file names (patterns) the command writes, counted as ukjax's own.
+      other, prefix: wording of a refusal ("holds a `ukjax CMD` run of OTHER"; PREFIX before it).
     Raises:
       OSError: the folder cannot be created, or another process holds it (naming its pid and command).
       ValueError: the folder holds another run (without ``overwrite``).
@@ -392,7 +394,7 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
         previous = [n for n in (marker or {}).get("files", []) if isinstance(n, str)] if same else []
         if present and not same:
             if not overwrite:
-                raise ValueError(_refusal(out, cmd, marker, present, outputs))
+                raise ValueError(prefix + _refusal(out, cmd, marker, present, outputs, other))
             _remove_owned(out, outputs)
         elif overwrite and same:
             _remove_owned(out, outputs)
@@ -404,12 +406,12 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
         os.close(fd)  # releases the flock
 
 
-def _refusal(out, cmd, marker, present, outputs) -> str:
+def _refusal(out, cmd, marker, present, outputs, other="another configuration") -> str:
     tail = "; use another --out, or --overwrite to replace the files ukjax wrote there"
     if marker is not None and isinstance(marker.get("command"), str):
         if marker["command"] != cmd:
             return f"output folder {out!r} holds the outputs of `ukjax {marker['command']}`" + tail
-        return (f"output folder {out!r} holds a `ukjax {cmd}` run of another configuration "
+        return (f"output folder {out!r} holds a `ukjax {cmd}` run of {other} "
                 f"(fingerprint {marker.get('fingerprint')})" + tail)
     foreign = _foreign(out, outputs)
     owned = [n for n in present if n not in foreign]

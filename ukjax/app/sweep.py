@@ -298,7 +298,8 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
         files.check_name(out_dir, name, "output name")
     fp = core.fingerprint(spec, sensitivity)
     writer = jax.process_index() == 0
-    held = (files.locked_output(out_dir, CMD, fp, overwrite=overwrite) if writer
+    held = (files.locked_output(out_dir, CMD, fp, overwrite=overwrite, prefix="--resume: " if resume else "",
+                                other="a different spec, precision or --sensitivity setting") if writer
             else contextlib.nullcontext(None))
     with held as folder:
         return _run_held(spec, out_dir, folder, fp, writer, resume=resume, devices=devices, chunk=chunk,
