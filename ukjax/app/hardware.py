@@ -100,12 +100,11 @@ def write(out: str, T: float = 20.0, progress=None) -> str:
     res = runs(T, progress)
     files.write_json(os.path.join(out, "hardware.json"),
                      {f"Tc={Tc:g} {c} {kind}": r.metrics for (Tc, c, kind), r in res.items()})
-    recs = {}
-    for kind in ("default", "tuned", "tuned+freeze"):
-        for c in ("arc", "pid"):
-            r = res.get((PERIODS[-1], c, kind))
-            if r is not None:
-                recs[f"{c.upper()} {kind}"] = r.record
+    recs = {}  # the default ARC, and each controller's tuned gains (the default PID winds up: see the table)
+    for c, kind in (("arc", "default"), ("arc", "tuned"), ("pid", "tuned+freeze"), ("pid", "default+freeze")):
+        r = res.get((PERIODS[-1], c, kind))
+        if r is not None:
+            recs[f"{c.upper()} {kind}"] = r.record
     files.save_figure(plots.limited_voltage_figure(
         recs, U_MAX, title=f"wheel A voltage at U_max = {U_MAX:g} V, Tc = {PERIODS[-1] * 1e3:g} ms, delay {DELAY}"),
         os.path.join(out, "fig_hw_voltages.png"))

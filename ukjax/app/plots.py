@@ -93,23 +93,28 @@ def voltage_figure(records, title=""):
     return fig
 
 
-def limited_voltage_figure(records, U_max, title=""):
-    """Wheel A's applied voltage over time for several runs, with the limit +-U_max drawn."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.2), sharex=False)
-    for ax, (lo, hi) in zip(axes, ((0.0, None), (0.0, 0.5))):
+def limited_voltage_figure(records, U_max, title="", zoom=(10.0, 10.25)):
+    """Wheel A's applied voltage for several runs with the limit +-U_max drawn: the whole run,
+    and a zoom in which the zero-order holds are visible."""
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.6))
+    for ax, window in zip(axes, (None, zoom)):
         for i, (name, rec) in enumerate(records.items()):
-            ax.step(rec["t"], rec["U"][:, 0], where="post", lw=1.0, label=name, color=f"C{i}")
-        for s in (1, -1):
-            ax.axhline(s * U_max, color="k", ls="--", lw=1.0)
+            t, u = rec["t"], rec["U"][:, 0]
+            if window is not None:
+                keep = (t >= window[0]) & (t <= window[1])
+                t, u = t[keep], u[keep]
+            ax.step(t, u, where="post", lw=0.8 if window is None else 1.2, alpha=0.85, label=name, color=f"C{i}")
+        for sgn in (1, -1):
+            ax.axhline(sgn * U_max, color="k", ls="--", lw=1.0)
         ax.set_ylabel(r"$U_A$ [V]")
         ax.grid(alpha=0.3)
-        if hi is not None:
-            ax.set_xlim(lo, hi)
-    axes[0].text(0.99, 0.97, rf"$\pm U_{{max}}$ = {U_max:g} V", transform=axes[0].transAxes,
-                 ha="right", va="top", fontsize=8)
-    axes[0].legend(loc="lower right", fontsize=8, ncol=2)
-    axes[1].set_xlabel("t [s] (lower panel: the first 0.5 s)")
-    axes[0].set_title(title)
+    axes[1].text(0.995, 0.5, rf"dashed: $\pm U_{{\max}}$ = $\pm${U_max:g} V", transform=axes[1].transAxes,
+                 ha="right", va="center", fontsize=8, bbox=dict(fc="white", ec="none", alpha=0.8))
+    axes[0].legend(loc="lower left", fontsize=8, ncol=len(records), framealpha=0.9)
+    axes[0].set_xlabel("t [s]")
+    axes[1].set_xlabel(f"t [s] (zoom: {zoom[0]:g} to {zoom[1]:g} s, the held voltages)")
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
     return fig
 
 
