@@ -326,13 +326,12 @@ def test_all_training_plants_diverged_is_a_bad_step():
     assert "every training rollout diverged at the starting gains" in res.stop_reason
 
 
-def test_nothing_tuned_returns_1_with_outputs(tmp_path, capsys):
+def test_nothing_tuned_returns_1_and_writes_no_gains(tmp_path, capsys):
     """The nominal plant diverges at the starting gains: a bad first step, nothing tuned; run()
-    returns 1 (exit status 1), the outputs are still written and say why."""
+    returns 1 (exit status 1) with one line saying why, and writes no gains.json (issue 14)."""
     out = str(tmp_path / "bad")
     assert app_tune.run(out, T=0.3, set=["t_s=0.1", "x0=1e5"], params="k_c", steps=3) == 1
     err = capsys.readouterr().err
-    assert "ukjax tune: warning: stopped at step 0: every training rollout diverged" in err
-    run = _load(out, "run.json")
-    assert run["best_step"] == 0 and run["steps_run"] == 0 and "diverged" in run["stop_reason"]
-    assert _load(out, "summary.json")["diverged"]["per_step"] == [1]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "every training rollout diverged" in lines[0] and "no gains were written" in lines[0], err
+    assert not os.path.exists(os.path.join(out, "gains.json"))

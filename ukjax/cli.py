@@ -174,9 +174,11 @@ def build_parser():
                    help="gradient: reverse (checkpointed), forward (one tangent per gain) or auto "
                    "(forward for the nominal plant, reverse for --robust batches)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="random seed of the --robust plants")
+                   help="random seed of the --robust and held-out plants (and of their measurement noise)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for gains.json, history.csv, summary.json, run.json and figures (created)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
 
     p = sub.add_parser("bounds", help="Theorem 1 as numbers (eqs. 20-21, 47-49), optionally checked by a rollout")
     _common(p, controller=False)

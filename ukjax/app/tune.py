@@ -125,7 +125,7 @@ class _Bar:
 
 def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
         params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
-        control_period=None, delay=None, saturation=None, anti_windup=None):
+        control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False):
     """``ukjax tune``: check everything, tune, write the outputs into ``out``.
 
     The arguments are the parsed flags (controller None: the gains file's, else arc; dt None:
@@ -139,7 +139,8 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         core.check_settings(steps, lr, robust, worst, grad)
     except core.SettingError as err:
         raise _flagged(err) from None
-    ctrl, base = resolve_run(CMD, trajectory, controller, gains, set)
+    warnings = []  # printed once every check has passed
+    ctrl, base = resolve_run(CMD, trajectory, controller, gains, set, warnings=warnings)
     try:
         names = core.tuned_names(parse_params(params), ctrl)
     except core.SettingError as err:
@@ -150,17 +151,41 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
     check_run(cfg, base)
     core.check_start(base, names)
     files.check_writable(out)
+    from . import budget
+    from .report import _fingerprint, config_dict
+    n_plants = (robust or 0) + core.N_HELD_OUT
+    # a checkpointed reverse pass keeps about (steps / REMAT_EVERY + REMAT_EVERY) states per plant,
+    # plus the record of the nominal evaluation (as simulate)
+    per_plant = (cfg.n_steps / core.REMAT_EVERY + core.REMAT_EVERY) * 64 * 8 * 4
+    budget.check(f"tune --robust {robust}" if robust else "tune", memory=n_plants * per_plant
+                 + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY), hint="fewer --robust plants or a shorter --T")
+    budget.check_steps(cfg.n_steps, "tune")
+    fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
+                       "robust": robust, "worst": worst, "grad": grad, "seed": seed})
+    with files.locked_output(out, CMD, fp, overwrite=overwrite) as folder:
+        for msg in warnings:
+            messages.warn(CMD, msg)
+        bar = _Bar(steps + 1)
+        try:
+            rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=bar)
+        finally:
+            bar.close()
+        res = rep.result
+        if res.best_step == 0 and res.stop_reason:  # nothing usable came out of the run
+            print(f"ukjax {CMD}: {res.stop_reason}; the start J = {rep.before.nominal['objective']:.5g} "
+                  "was not improved and no gains were written", file=sys.stderr)
+            return 1
+        with folder.staging() as stage:
+            _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed)
+            folder.commit(stage)
+    return None
 
-    bar = _Bar(steps + 1)
-    try:
-        rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=bar)
-    finally:
-        bar.close()
 
+def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed):
+    """Write the outputs into the staging folder; print the summary line and warnings."""
     res = rep.result
     run_info = run_dict(rep, cfg, x32, steps, lr, worst, seed)
-    files.ensure_dir(out)
-    path = lambda name: os.path.join(out, name)  # noqa: E731
+    path = lambda name: os.path.join(stage, name)  # noqa: E731
     files.write_text(path("history.csv"), history_csv(res.history, names))
     what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
     files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
@@ -173,9 +198,12 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
     summary = summary_dict(rep)
     files.write_json(path("summary.json"), summary)
     b, a = summary["before"], summary["after"]
+    peak = run_info["U_peak"]["after"]
     print(f"objective nominal {b['nominal']['objective']:.5g} -> {a['nominal']['objective']:.5g}, "
           f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
-          f"(best step {res.best_step} of {run_info['steps_run']}); wrote {path('gains.json')}")
+          f"(best step {res.best_step} of {run_info['steps_run']}"
+          + (f"; peak wheel voltage {peak:.4g} V" if peak is not None else "")
+          + f"); wrote {os.path.join(out, 'gains.json')}")
     n_div = summary["diverged"]["steps_with_diverged"]
     if n_div:
         messages.warn(CMD, f"in {n_div} of {len(res.history.step)} steps some training rollouts diverged and "
@@ -186,9 +214,6 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
                            f"close to what RK4 at dt = {cfg.step:g} s can resolve (see run.json)")
     if res.stop_reason:
         messages.warn(CMD, f"{res.stop_reason} (see the note column of history.csv)")
-        if res.best_step == 0:
-            return 1  # nothing usable came out of the run
-    return None
 
 
 # --- tuned ARC vs tuned PID (README table and figure) ---
