@@ -150,6 +150,7 @@ def test_x32_agrees_with_x64_within_1_percent(tmp_path):
         assert abs(m32[k] / m64[k] - 1) < 0.01, (k, m32[k], m64[k])
 
 
+@pytest.mark.slow  # reproduce also runs from the wheel in test_install
 def test_reproduce_short(tmp_path, capsys):
     out = tmp_path / "rep"
     code, _, err = _run_main(["reproduce", "--T", "2.5", "--no-sweep", "--out", str(out)], capsys)

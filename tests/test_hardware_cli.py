@@ -176,7 +176,7 @@ def test_static_grid_axes_parse_into_groups():
     spec = core.parse_toml(SPEC_STATIC)
     assert spec.axes == ("control_period", "k_c") and spec.static == ("control_period",)
     assert spec.swept == ("k_c",) and spec.shape == (2, 2) and spec.group_size == 2
-    assert [c.control_period for c in spec.groups] == [0.002, 0.001]
+    assert [c.control_period for c in spec.groups] == [0.001, 0.002]  # list axes are sorted (issue 14)
     assert all(c.delay == 1 and c.voltage_limit for c in spec.groups)
     assert np.array_equal(core.row_values(spec, 0, 4), [[5.0], [6.0], [5.0], [6.0]])
     assert app_sweep.chunk_ranges(spec, 1) == [(0, 1), (1, 2), (2, 3), (3, 4)]
@@ -220,7 +220,7 @@ def test_sweep_over_control_period_runs_one_config_per_group(tmp_path, capsys):
     assert list(z["axes"]) == ["control_period", "k_c"] and z["e_rms"].shape == (2, 2)
     # every row is its own simulate run (noiseless: the row index does not matter)
     p0 = default_params("circle", t_s=0.25, U_max=24.0)
-    for i, Tc in enumerate((0.002, 0.001)):
+    for i, Tc in enumerate((0.001, 0.002)):  # the axis is sorted
         for j, k_c in enumerate((5.0, 6.0)):
             cfg = Config(T=0.5, control_period=Tc, delay=1)
             m = simulate(cfg, p0._replace(k_c=k_c)).metrics
@@ -297,7 +297,7 @@ def test_sweep_noise_is_keyed_by_the_global_rollout_index(tmp_path, capsys, nois
 # --- bounds ---
 
 def test_bounds_notes_the_limit_in_one_line(capsys):
-    code, out, err = _main(["bounds", "--set", "U_max=24"], capsys)
+    code, out, err = _main(["bounds", "--set", "U_max=24", "--json"], capsys)
     assert code == 0 and json.loads(out)["theorem_1"] is not None
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("ukjax bounds: warning: Theorem 1 assumes neither saturation nor sampling")

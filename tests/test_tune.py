@@ -264,6 +264,7 @@ def test_steps_0_summary_and_gradient_vs_central_differences(tmp_path, capsys):
     assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 0
 
 
+@pytest.mark.slow  # robust masking is also covered by test_gradients and the masked-reduction tests
 def test_robust_cvar_pid_on_the_square(tmp_path, capsys):
     """Robust mode: a batch of 4 plants, CVaR; PID on the square; the objective goes down."""
     out = str(tmp_path / "rob")
@@ -283,6 +284,7 @@ def test_robust_cvar_pid_on_the_square(tmp_path, capsys):
     np.testing.assert_allclose([s["gradient"][n] for n in PID_GAINS], g, rtol=1e-10)
 
 
+@pytest.mark.slow  # robust masking is also covered by test_gradients and the masked-reduction tests
 def test_diverged_training_plant_left_out_and_counted(tmp_path, capsys, monkeypatch):
     """A training plant that diverges at once (it starts 1e5 m away) is left out of the robust
     loss and counted per step in history.csv and summary.json; the others are still tuned."""
