@@ -337,3 +337,16 @@ def test_nothing_tuned_returns_1_and_writes_no_gains(tmp_path, capsys):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "every training rollout diverged" in lines[0] and "no gains were written" in lines[0], err
     assert not os.path.exists(os.path.join(out, "gains.json"))
+
+
+def test_huge_learning_rate_stays_finite_and_writes_nothing(tmp_path, capsys):
+    """--lr 1e9 (issue 14): the updates stay within e^LOG_RANGE of the start (finite), no
+    RuntimeWarning, and a run without one usable step exits 1 with one line and no gains.json."""
+    import warnings
+    out = str(tmp_path / "lr")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        code = app_tune.run(out, T=0.3, set=["t_s=0.1"], params="k_c,k_a", steps=2, lr=1e9)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and "no gains were written" in err[0], err
+    assert not os.path.exists(os.path.join(out, "gains.json"))

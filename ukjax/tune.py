@@ -45,6 +45,7 @@ FLAVOURS = ("mean", "cvar", "max")
 CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plants kept)
 REMAT_EVERY = 200       # steps per jax.checkpoint chunk (MEASURED.md: 100-200 is the sweet spot)
 CLIP_NORM = 10.0        # global-norm clip of the log-space gradient (only spikes are clipped)
+LOG_RANGE = 20.0        # the tuned gains stay within a factor e^20 of the start (finite at any lr)
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
 #: A log-space gradient norm above this is unusable: it means the linearised closed loop of the
 #: discretised system is unstable (RK4 outside its stability region inside tau3's boundary layer,
@@ -292,6 +293,9 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
     """
     theta0 = np.asarray(theta0, dtype=np.result_type(float) if jax.config.jax_enable_x64 else np.float32)
     u = jnp.log(jnp.asarray(theta0))
+    # every update stays within a factor e^LOG_RANGE of the start, so the gains (and a retreat
+    # towards them) stay finite whatever the learning rate
+    u_lo, u_hi = u - LOG_RANGE, u + LOG_RANGE
     u_good = None
     opt_state = make_optimizer(lr).init(u)
     rows, bad, stop, g0 = [], 0, "", None
@@ -299,6 +303,7 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
     t0 = time.perf_counter()
     for k in range(steps + 1):
         u_new, state_new, loss, g, div, finite = step_fn(u, opt_state, data)
+        u_new = jnp.clip(u_new, u_lo, u_hi)
         loss, div, g = float(loss), int(div), np.asarray(g)
         with np.errstate(over="ignore", invalid="ignore"):
             gnorm = float(np.linalg.norm(g))
@@ -308,7 +313,8 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
             note = "diverged"
         else:
             note = "non-finite" if not bool(finite) else "exploding"
-        theta = theta0 if k == 0 else np.exp(np.asarray(u))
+        with np.errstate(over="ignore"):
+            theta = theta0 if k == 0 else np.exp(np.asarray(u))
         rows.append((k, loss, theta, gnorm, bool(note), div, time.perf_counter() - t0, note))
         if k == 0:
             g0 = g

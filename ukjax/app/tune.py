@@ -171,8 +171,11 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         finally:
             bar.close()
         res = rep.result
-        if res.best_step == 0 and res.stop_reason:  # nothing usable came out of the run
-            print(f"ukjax {CMD}: {res.stop_reason}; the start J = {rep.before.nominal['objective']:.5g} "
+        finite_steps = int(np.sum(~np.asarray(res.history.skipped, bool)[1:]))
+        tried = len(res.history.step) > 1  # --steps 0 only evaluates the start: that is not a failure
+        if res.best_step == 0 and (res.stop_reason or (tried and not finite_steps)):  # nothing usable came out
+            why = res.stop_reason or f"no step after the start was usable ({len(res.history.step) - 1} skipped)"
+            print(f"ukjax {CMD}: {why}; the start J = {rep.before.nominal['objective']:.5g} "
                   "was not improved and no gains were written", file=sys.stderr)
             return 1
         with folder.staging() as stage:
@@ -203,6 +206,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
           f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
           f"(best step {res.best_step} of {run_info['steps_run']}"
           + (f"; peak wheel voltage {peak:.4g} V" if peak is not None else "")
+          + ("; no step improved on the start: gains.json holds the starting gains"
+             if res.best_step == 0 and len(res.history.step) > 1 else "")
           + f"); wrote {os.path.join(out, 'gains.json')}")
     n_div = summary["diverged"]["steps_with_diverged"]
     if n_div:
