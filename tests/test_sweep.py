@@ -414,3 +414,21 @@ def test_cli_sweep_and_bad_input(tmp_path, capsys):
     assert cli.main(["sweep", other, "--out", str(out), "--resume", "--no-progress"]) == 2
     assert "different spec" in capsys.readouterr().err
     assert os.path.getmtime(out / "results.npz") == mtime
+
+
+def test_interrupted_sweep_names_what_is_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):
+    from ukjax import cli
+    spec = tmp_path / "s.toml"
+    spec.write_text('[sweep]\nT = 0.3\n[fixed]\nt_s = 0.1\n[grid]\nk_a = [1.0, 2.0]\n')
+    out = tmp_path / "o"
+    os.makedirs(out / "chunks")
+    (out / "chunks" / "chunk_000000.npz").write_bytes(b"")
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(app_sweep, "run_spec", interrupted)
+    assert cli.main(["sweep", str(spec), "--out", str(out), "--chunk", "1"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "1 finished chunk kept" in err[0]
+    assert f"resume with: ukjax sweep {spec} --out {out} --resume --chunk 1" in err[0], err

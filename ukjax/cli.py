@@ -228,8 +228,8 @@ def main(argv=None):
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"ukjax {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:  # a command may say what is kept and how to go on
+        print(f"ukjax {args.command}: interrupted" + (f"; {err}" if str(err) else ""), file=sys.stderr)
         return 130
     return int(code or 0)
 

@@ -513,6 +513,25 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
 
 # ---------------------------------------------------------------- the command
 
+def _resume_hint(spec, out, devices, chunk, sensitivity, hardware) -> str:
+    """What an interrupted sweep kept, and the exact command that finishes it."""
+    import shlex
+    folder = os.path.join(out, "chunks")
+    kept = len([f for f in os.listdir(folder) if f.startswith("chunk_") and f.endswith(".npz")]) \
+        if os.path.isdir(folder) else 0
+    cmd = ["ukjax", "sweep", str(spec), "--out", str(out), "--resume"]
+    if devices is not None:
+        cmd += ["--devices", str(devices)]
+    if chunk is not None:
+        cmd += ["--chunk", str(chunk)]
+    if sensitivity:
+        cmd += ["--sensitivity"]
+    for k, v in hardware.items():
+        if v is not None:
+            cmd += ["--" + k.replace("_", "-"), str(v)]
+    return f"{kept} finished chunk{'s' if kept != 1 else ''} kept in {folder}; resume with: {shlex.join(cmd)}"
+
+
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
         no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None,
         overwrite=False):
@@ -536,9 +555,12 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
             batch.device_mesh(devices)
     except ValueError as err:
         raise ValueError(_flag_words(str(err))) from None
-    res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
-                   progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
-                   warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
+    try:
+        res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
+                       progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
+                       warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_resume_hint(spec, out, devices, chunk, sensitivity, hardware)) from None
     m = res.meta
     rate_s = _rate(m["rollout_steps_per_s"])
     chat = f", {m['n_chattering']} chattering" if m.get("n_chattering") else ""
