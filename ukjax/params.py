@@ -33,7 +33,7 @@ class Params(NamedTuple):
     alpha0: float = 0.15   # initial adaptive parameter alpha_tilde(0) [-]
     # --- PID baseline, tau = M_bar (Kp e + Ki int e + Kd e_dot) ---
     # defaults: the best PID on the circle under the objective J whose RMS wheel voltages stay
-    # within the paper's PID column of Table 2 (ukjax/pid_tuning.py; python -m ukjax.pid_tuning)
+    # within the paper's PID column of Table 2 (ukjax/pid_tuning.py; python -m ukjax.app.pid_tuning)
     Kp: float = 121.6      # [1/s^2]
     Ki: float = 785.8      # [1/s^3]
     Kd: float = 24.32      # [1/s]

@@ -4,7 +4,7 @@ The paper gives no PID gains. A baseline picked to lose proves nothing, so the d
 best PID on the circle under the same objective J as the adaptive robust control
 (objective.py), among gains whose RMS wheel voltages do not exceed the paper's PID column of
 Table 2 (15.35, 14.35, 17.04 V). Search: a log grid over (Kp, Ki, Kd), then a finer grid
-around the best point. ``python -m ukjax.pid_tuning`` re-runs it and prints the gains.
+around the best point. ``python -m ukjax.app.pid_tuning`` re-runs it and prints the gains.
 """
 from __future__ import annotations
 
@@ -68,8 +68,3 @@ def choose_pid_gains(T=20.0, dt=1e-3, log=None):
         f = lambda v, lo: np.geomspace(max(v / 1.8, lo), v * 1.8, 7) if v > 0 else np.concatenate([[0.0], np.geomspace(0.5, 2, 3)])
         kp, ki, kd = f(best["Kp"], 1e-3), f(best["Ki"], 1e-3), f(best["Kd"], 1e-3)
     return best
-
-
-if __name__ == "__main__":
-    jax.config.update("jax_enable_x64", True)
-    print(choose_pid_gains(log=print))
