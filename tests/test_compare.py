@@ -75,3 +75,18 @@ def test_compare_tune_folder_before_and_after(two_runs, tmp_path, capsys):
         assert float(rows[f"tuned {tag}"]["objective"]) == pytest.approx(
             summary[tag]["nominal"]["objective"], rel=1e-9)
     assert "T" in rows["arc_run"]  # 0.3 s against 0.5 s: a setting that differs
+    # tune's own compare.csv (from the rollouts it ran, app/compare's tables) agrees with the
+    # re-simulated before/after above and with summary.json; the tuned gain is a differing setting
+    own = {r["run"]: r for r in csv.DictReader(open(tune / "compare.csv"))}
+    assert set(own) == {"before", "after"}
+    for tag in ("before", "after"):
+        assert float(own[tag]["objective"]) == pytest.approx(float(rows[f"tuned {tag}"]["objective"]), rel=1e-9)
+        assert float(own[tag]["objective_held_out"]) == pytest.approx(summary[tag]["held_out"]["objective"],
+                                                                       rel=1e-12)
+    run = json.loads((tune / "run.json").read_text())
+    for name in run["tuned"]:
+        if float(own["before"][name]) != float(own["after"][name]):
+            assert float(own["before"][name]) == pytest.approx(run["start"][name], rel=1e-12)
+    md = (tune / "compare.md").read_text()
+    assert "| metric | before | after |" in md and "![comparison](compare.png)" in md
+    assert (tune / "compare.png").stat().st_size > 10000

@@ -202,7 +202,8 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
     rc, stdout, err = _run(["tune", "--T", "1", "--set", "t_s=0.5", "--steps", "4", "--lr", "0.05",
                             "--params", "k_c,lam,eps", "--out", out], capsys)
     assert rc == 0, err
-    for f in ("gains.json", "history.csv", "loss.png", "compare.png", "summary.json", "run.json"):
+    for f in ("gains.json", "history.csv", "loss.png", "compare.png", "compare.csv", "compare.md",
+              "summary.json", "run.json"):
         assert os.path.getsize(os.path.join(out, f)) > 0, f
     s = _load(out, "summary.json")
     assert set(s) == {"before", "after", "gradient", "objective", "diverged"}

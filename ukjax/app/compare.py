@@ -3,6 +3,9 @@
 A simulate folder (metrics.json + trajectory.npz) is one run. A tune folder (gains.json +
 summary.json, no trajectory stored) is two runs, before and after, simulated here from its
 settings and gains. Writes compare.png, compare.md and compare.csv into --out.
+
+`ukjax tune` writes the same three files for its own before and after (tune_report_runs,
+write_files), from the rollouts it has already run.
 """
 from __future__ import annotations
 
@@ -83,7 +86,7 @@ def _tune_runs(folder):
         cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt)
         cfg = dataclasses.replace(cfg, record_every=max(1, int(round(0.01 / cfg.dt))), **hw)
         res = simulate(cfg, p)
-        metrics = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in res.metrics.items()}
+        metrics = {k: _plain(v) for k, v in res.metrics.items()}
         held = (summary.get(tag) or {}).get("held_out") or {}
         if isinstance(held, dict) and "objective" in held:
             metrics["objective_held_out"] = float(held["objective"])
@@ -91,6 +94,38 @@ def _tune_runs(folder):
         settings = _settings(config_dict(cfg, p))
         out.append((tag, metrics, settings, {k: np.asarray(v) for k, v in res.record.items()}))
     return out
+
+
+def _plain(v):
+    return bool(v) if isinstance(v, (bool, np.bool_)) else float(v)
+
+
+def tune_report_runs(rep, cfg):
+    """[(label, metrics, settings, record)] for a tune run's before and after, from its
+    ukjax.tune.TuneReport and Config: the nominal metrics (plus the held-out J as
+    objective_held_out) and rollouts the tuner recorded, as load_runs gives for a tune folder."""
+    from .report import config_dict
+    out = []
+    for tag, ev, p in (("before", rep.before, rep.base), ("after", rep.after, rep.params)):
+        metrics = {k: _plain(v) for k, v in ev.nominal.items()}
+        if isinstance(ev.held_out, dict) and "objective" in ev.held_out:
+            metrics["objective_held_out"] = float(ev.held_out["objective"])
+        rec = None if ev.record is None else {k: np.asarray(v) for k, v in ev.record.items()}
+        out.append((tag, metrics, _settings(config_dict(cfg, p)), rec))
+    return out
+
+
+def write_files(folder, runs, title=""):
+    """compare.png, compare.csv and compare.md of ``runs`` ([(label, metrics, settings, record)];
+    a run whose record is None is left out of the figure) in ``folder``; returns their paths."""
+    from . import plots
+    fig = plots.compare_figure([(lb, rec) for lb, _, _, rec in runs if rec is not None],
+                               title=title or "ukjax compare: " + ", ".join(lb for lb, *_ in runs))
+    paths = [os.path.join(folder, n) for n in ("compare.png", "compare.csv", "compare.md")]
+    files.save_figure(fig, paths[0])
+    files.write_text(paths[1], compare_csv(runs))
+    files.write_text(paths[2], compare_markdown(runs))
+    return paths
 
 
 def load_runs(folders, labels=None):
@@ -191,12 +226,7 @@ def run(runs, out, labels=None):
     """
     loaded = load_runs(runs, labels)
     files.check_writable(out)
-    from . import plots
     files.ensure_dir(out)
-    fig = plots.compare_figure([(lb, rec) for lb, _, _, rec in loaded],
-                               title="ukjax compare: " + ", ".join(lb for lb, *_ in loaded))
-    files.save_figure(fig, os.path.join(out, "compare.png"))
-    files.write_text(os.path.join(out, "compare.csv"), compare_csv(loaded))
-    files.write_text(os.path.join(out, "compare.md"), compare_markdown(loaded))
+    write_files(out, loaded)
     print(f"wrote {os.path.join(out, 'compare.md')}")
     return 0

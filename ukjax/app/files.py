@@ -206,7 +206,7 @@ KNOWN_OUTPUTS = {
     "sweep": ("results.npz", "results.csv", "meta.json", "spec.toml", "spec.json", "chunks/"),
     "chunks": ("chunk_[0-9]*.npz", "state.json"),
     "tune": ("history.csv", "run.json", "gains.json", "summary.json", "loss.png", "compare.png",
-             "comparison.md", "comparison.png"),
+             "compare.csv", "compare.md", "comparison.md", "comparison.png"),
 }
 _TEMP_PATTERNS = (".*.tmp*", STAGING_PREFIX + "*")
 

@@ -246,43 +246,6 @@ def tune_loss_figure(step, objective, skipped, best_step, title=""):
     return fig
 
 
-def tune_compare_figure(rec_before, rec_after, m_before=None, m_after=None, title=""):
-    """Before/after tuning on the nominal plant (compare.png): ||e(t)|| (log) and wheel voltages."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.2, 6.4), sharex=True)
-    runs = [(name, rec, m, st) for name, rec, m, st in
-            [("before", rec_before, m_before, dict(color="0.45", lw=1.1)),
-             ("after", rec_after, m_after, dict(color="tab:red", lw=1.3))] if rec is not None]
-    if not runs:  # a horizon of one step records nothing
-        axes[0].text(0.5, 0.5, "no recorded trajectory (horizon too short)", ha="center", transform=axes[0].transAxes)
-        return fig
-    for name, rec, m, st in runs:
-        lab = name if m is None else f"{name}: J={m['objective']:.4g}, e_rms={m['e_rms']:.3g} m"
-        en = np.linalg.norm(rec["e"], axis=1)
-        axes[0].semilogy(rec["t"], np.maximum(en, 1e-12), label=lab, **st)
-    axes[0].set_ylabel("||e(t)|| [m]")
-    wheel_ls = ("-", "--", ":")
-    for name, rec, m, st in runs:
-        for i in range(3):
-            lab = f"{name} U_{'ABC'[i]}" + ("" if m is None else f" (RMS {m[f'U_{chr(65 + i)}_rms']:.3g} V)")
-            axes[1].plot(rec["t"], rec["U"][:, i], ls=wheel_ls[i], label=lab, **st)
-    # short start-up spikes would flatten the rest: clip the axis at 1.5x the 99th percentile
-    # and name the peaks instead
-    allU = np.abs(np.concatenate([r["U"].ravel() for _, r, _, _ in runs]))
-    lim = 1.5 * max(np.percentile(allU, 99), 1e-9)
-    peaks = ", ".join(f"{name} {np.max(np.abs(r['U'])):.3g} V" for name, r, _, _ in runs)
-    if allU.max() > lim:
-        axes[1].set_ylim(-lim, lim)
-        peaks += " (axis clipped)"
-    axes[1].set_ylabel("wheel voltage [V]")
-    axes[1].set_xlabel("t [s]")
-    axes[1].set_title(f"peak |U|: {peaks}", fontsize=8)
-    for ax in axes:
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, ncol=2)
-    axes[0].set_title(title or "Before and after tuning (nominal plant)")
-    return fig
-
-
 def tune_comparison_figure(rows, title=""):
     """Grouped bars of the objective J (and its parts) for several tuned/untuned runs.
 
@@ -357,6 +320,11 @@ def compare_figure(runs, title=""):
     """
     fig, axes = plt.subplots(2, 2, figsize=(11.0, 8.0))
     (ap, ae), (au, aa) = axes
+    if not runs:  # e.g. a tune horizon of one step records nothing
+        ap.text(0.5, 0.5, "no recorded trajectory (horizon too short)", ha="center", transform=ap.transAxes)
+        if title:
+            fig.suptitle(title)
+        return fig
     colours = [f"C{i % 10}" for i in range(len(runs))]
     ideal_drawn = []
     for (label, rec), c in zip(runs, colours):

@@ -1,5 +1,5 @@
 """The ``tune`` command: flags -> ukjax.tune.tune_and_evaluate -> gains.json, history.csv,
-loss.png, compare.png, summary.json, run.json; the progress bar; the comparison table of several
+loss.png, compare.png/.csv/.md (app/compare.py's, before and after), summary.json, run.json; the progress bar; the comparison table of several
 tune runs (``python -m ukjax.app.tune OUT RUN_DIR...``)."""
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from .. import tune as core
 from ..objective import Weights, describe
 from ..params import Params, default_params
 from ..sim import Config, check_run
-from . import files, messages, plots
+from . import compare, files, messages, plots
 from .common import resolve_hardware, resolve_run
 from .report import hardware_dict
 
@@ -193,9 +193,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
     what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
     files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
                                              res.best_step, title=f"tuning {what}"), path("loss.png"))
-    files.save_figure(plots.tune_compare_figure(rep.before.record, rep.after.record, rep.before.nominal,
-                                                rep.after.nominal, title=f"{what}: before and after tuning"),
-                      path("compare.png"))
+    # before and after, as `ukjax compare` draws and tabulates runs: compare.png, .csv, .md
+    compare.write_files(stage, compare.tune_report_runs(rep, cfg), title=f"{what}: before and after tuning")
     files.write_json(path("run.json"), run_info)
     files.write_json(path("gains.json"), gains_file(cfg, rep.params, names))
     summary = summary_dict(rep)
