@@ -8,6 +8,13 @@ parameters ([fixed]), grid axes ([grid]: lists or ranges), an optional Monte Car
 uncertain parameters crossed with the grid ([random]) and heatmaps ([[heatmap]]). Rollouts are
 the rows of the flattened grid (C order, the sample index last); batch.py runs them chunk by chunk.
 
+A [[heatmap]] names x, y, metric, and how the other axes go (reduce = min|mean|max, or at =
+{axis = value}); after that reduction, optionally: mask = "METRIC OP NUMBER" (OP one of <, <=,
+>, >=; the cells where it holds are masked, i.e. hatched and never best; the mask's metric is
+reduced as the map's), best = "min" | "max" (the best cell the mask leaves: best_cell), and
+mark = {X = value, Y = value, label = "..."} (a point inside the grid's range, e.g. the paper's
+gains). mask_map and best_cell compute them; heatmap_panels hands them to plots.sweep_heatmaps.
+
 Library use: ``parse_spec(dict)`` or ``parse_toml(text)`` give a validated Spec;
 ``row_values(spec, start, stop)`` the parameter values of rollouts [start, stop) and
 ``base_params(spec)`` the rest, for ``batch.run_batch``; ``shape_results`` turns the flat
@@ -31,6 +38,7 @@ import hashlib
 import itertools
 import json
 import math
+import re
 import tomllib
 from typing import NamedTuple, Optional
 
@@ -65,7 +73,28 @@ UNITS = {
     "U_max": "V", "noise_q": "m, rad", "noise_v": "m/s, rad/s", "noise_seed": "-",
     "control_period": "s", "delay": "periods",
     "U_peak_ss": "V", "U_cmd_peak": "V", "sat_frac": "-", "U_excess2": "V$^2$",
+    "t_settle": "s", "overshoot": "m", "settle_band": "m",
 }
+
+#: what each heatmap metric is (the panel titles)
+METRIC_TEXT = {
+    "e_x_rms": "RMS error in X", "e_y_rms": "RMS error in Y", "e_rms": "RMS tracking error",
+    "e_ss_rms": r"RMS error after $t_s$", "e_max": r"max $\|e\|$ after $t_s$",
+    "U_A_rms": "RMS voltage, wheel A", "U_B_rms": "RMS voltage, wheel B", "U_C_rms": "RMS voltage, wheel C",
+    "U_peak": "peak wheel voltage", "alpha_max": r"max $\tilde\alpha$", "U_peak_ss": r"peak voltage after $t_s$",
+    "U_cmd_peak": "peak commanded voltage", "sat_frac": "fraction of time saturated",
+    "U_excess2": r"mean squared excess over $U_{\max}$", "t_settle": "settling time",
+    "overshoot": "overshoot after entering the band", "objective": "objective J",
+}
+#: metrics drawn with a log colour scale wherever they appear (when every value is > 0): the
+#: tracking errors, whose maps span decades in one sweep and a few percent in another; the
+#: others follow the data (log when positive and spanning more than a factor 20)
+LOG_COLOUR_METRICS = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max", "overshoot")
+#: the comparisons a [[heatmap]] mask may use
+MASK_OPS = {"<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal}
+BEST = ("min", "max")
+_MASK_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=|<|>)\s*"
+                      r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*$")
 
 
 class Spec(NamedTuple):
@@ -200,15 +229,21 @@ def _grid_values(name, v):
 
 
 def _looks_log(v) -> bool:
-    """A listed axis is drawn on a log scale when positive, spanning >= 10x, and more evenly
-    spaced in log than in linear terms (e.g. [0.01, 0.05, 0.1, 0.5, 1])."""
+    """A listed axis is drawn on a log scale only when it is positive and geometric: two values
+    at least 10x apart, or three or more whose ratios of neighbours are within a factor 2.5 of
+    each other in log terms (1-2-5 and 1-3-10 series count; [1, 2, 4] does) and clearly more
+    even than their differences (the spread of the log steps at most half that of the steps:
+    [1, 2, 3] and [12, 18, 24, 36, 48] stay linear)."""
     v = np.sort(np.asarray(v, float))
-    if not np.isfinite(v).all():
+    if v.size < 2 or not np.isfinite(v).all() or v[0] <= 0:
         return False
-    if v.size < 2 or v[0] <= 0 or v[-1] / v[0] < 10:
+    if v.size == 2:
+        return bool(v[1] / v[0] >= 10)
+    steps = np.diff(np.log(v))
+    if steps.min() <= 0 or steps.max() / steps.min() > 2.5:
         return False
-    cv = lambda d: float(np.std(d) / np.mean(d)) if np.mean(d) > 0 else np.inf
-    return cv(np.diff(np.log(v))) <= cv(np.diff(v))
+    cv = lambda d: float(np.std(d) / np.mean(d))  # noqa: E731
+    return bool(cv(steps) <= 0.5 * cv(np.diff(v)))
 
 
 def _distribution(name, v):
@@ -260,7 +295,7 @@ def _check_values(trajectory, fixed, grid, samples):
 def _heatmap(i, h, grid):
     if not isinstance(h, dict):
         raise ValueError(f"[[heatmap]] {i + 1}: expected a table")
-    extra = sorted(set(h) - {"x", "y", "metric", "reduce", "at", "name"})
+    extra = sorted(set(h) - {"x", "y", "metric", "reduce", "at", "name", "mask", "best", "mark"})
     if extra:
         raise ValueError(f"[[heatmap]] {i + 1}: unknown key {extra[0]!r}")
     for k in ("x", "y", "metric"):
@@ -295,7 +330,58 @@ def _heatmap(i, h, grid):
         raise ValueError(f"[[heatmap]] {i + 1}: name must be a plain file name, got {name!r}")
     if len(name.encode("utf-8", "surrogatepass")) > 200:
         raise ValueError(f"[[heatmap]] {i + 1}: name is too long ({len(name)} characters; at most 200 bytes)")
-    return dict(x=x, y=y, metric=metric, reduce=reduce, at=at_idx, name=name)
+    where = f"[[heatmap]] {i + 1}"
+    best = h.get("best")
+    if best is not None and best not in BEST:
+        raise ValueError(f"{where}: best must be \"min\" or \"max\" (the best cell the mask leaves), got {best!r}")
+    return dict(x=x, y=y, metric=metric, reduce=reduce, at=at_idx, name=name,
+                mask=_mask(where, h.get("mask")), best=best, mark=_mark(where, h.get("mark"), x, y, grid))
+
+
+def _mask(where, text):
+    """[[heatmap]] mask = "METRIC OP NUMBER" -> (metric, op, value), or None."""
+    if text is None:
+        return None
+    hint = ('mask must be "METRIC OP NUMBER" with OP one of <, <=, >, >= (the cells where it holds '
+            'are hatched), e.g. mask = "U_peak > 24"')
+    if not isinstance(text, str):
+        raise ValueError(f"{where}: {hint}; got {text!r}")
+    m = _MASK_RE.match(text)
+    if not m:
+        raise ValueError(f"{where}: {hint}; got {text!r}")
+    metric, op, value = m.group(1), m.group(2), float(m.group(3))
+    if metric not in FLOAT_METRICS:
+        raise ValueError(f"{where}: mask: unknown metric {metric!r}; known: {', '.join(FLOAT_METRICS)}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where}: mask: the number must be finite, got {m.group(3)}")
+    return (metric, op, value)
+
+
+def _mark(where, mark, x, y, grid):
+    """[[heatmap]] mark = {X = value, Y = value, label = "..."} -> {x, y, label}, or None: a
+    point drawn on the map (e.g. the paper's gains), inside the grid's range on both axes."""
+    if mark is None:
+        return None
+    hint = f"mark must be a table {{{x} = value, {y} = value, label = \"...\"}}"
+    if not isinstance(mark, dict):
+        raise ValueError(f"{where}: {hint}, got {mark!r}")
+    extra = sorted(set(mark) - {x, y, "label"})
+    if extra:
+        raise ValueError(f"{where}: mark.{extra[0]}: not the heatmap's x ({x}), y ({y}) or label")
+    point = {}
+    for k in (x, y):
+        if k not in mark:
+            raise ValueError(f"{where}: mark needs {k!r} ({hint})")
+        v = _num(mark[k], f"{where}: mark.{k}")
+        lo, hi = float(np.min(grid[k])), float(np.max(grid[k]))
+        tol = 1e-9 * max(abs(lo), abs(hi))
+        if not lo - tol <= v <= hi + tol:
+            raise ValueError(f"{where}: mark.{k} = {v:g} is outside the grid ({lo:g} to {hi:g})")
+        point[k] = float(v)
+    label = mark.get("label", ", ".join(f"{k} = {point[k]:g}" for k in (x, y)))
+    if not isinstance(label, str) or not label.strip():
+        raise ValueError(f"{where}: mark.label must be a non-empty string, got {label!r}")
+    return dict(x=point[x], y=point[y], label=label)
 
 
 def _check_run_window(cfg: Config, fixed: dict, values: dict) -> None:
@@ -659,24 +745,87 @@ def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str 
     return out, div.sum(axis=-1), np.full(n_good.shape, vals.shape[-1])
 
 
+#: mathtext symbols of the grid parameters (axis labels): a name that is its symbol's spelling
+#: (k_a) shows the symbol alone, another (eps) the name and the symbol
+SYMBOLS = {"k_a": "$k_a$", "k_b": "$k_b$", "k_c": "$k_c$", "t_s": "$t_s$", "Kp": "$K_p$", "Ki": "$K_i$",
+           "Kd": "$K_d$", "eps": r"$\varepsilon$", "lam": r"$\lambda$", "Omega": r"$\Omega$",
+           "alpha0": r"$\tilde\alpha_0$", "U_max": r"$U_{\max}$", "control_period": "$T_c$",
+           "dm": r"$\Delta m$", "dT1": r"$\Delta T_1$", "dT2": r"$\Delta T_2$", "T1": "$T_1$", "T2": "$T_2$",
+           "x0": "$x_0$", "y0": "$y_0$", "theta0": r"$\theta_0$"}
+
+
 def label_of(name: str) -> str:
-    """Axis label: the name and its unit."""
+    """Axis label: the name (its mathtext symbol, SYMBOLS) and its unit."""
     u = UNITS.get(name)
-    return f"{name} [{u}]" if u else name
+    sym = SYMBOLS.get(name)
+    if sym is None:
+        shown = name
+    elif sym.strip("$").replace("{", "").replace("}", "") == name:
+        shown = sym
+    else:
+        shown = f"{name} ({sym})"
+    return f"{shown} [{u}]" if u else shown
+
+
+def mask_map(spec: Spec, arrays: dict, h: dict):
+    """The cells a heatmap's mask hides (len(y), len(x)) bool, or None without a mask.
+
+    The mask's metric is reduced as the panel is (h's reduce over the other axes, or h's at),
+    then compared: a cell is masked where ``metric OP value`` holds, and where the metric has no
+    value (every rollout of the cell diverged).
+    """
+    if not h.get("mask"):
+        return None
+    metric, op, value = h["mask"]
+    vals, _, _ = reduce_map(spec, arrays, metric, h["x"], h["y"], h["reduce"], h["at"])
+    with np.errstate(invalid="ignore"):
+        return np.asarray(MASK_OPS[op](vals, value) | np.isnan(vals), bool)
+
+
+def best_cell(values, masked, how: str):
+    """(row, column) of the smallest (how 'min') or largest ('max') finite value among the cells
+    not masked, or None when no such cell is left."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v) & (True if masked is None else ~np.asarray(masked, bool))
+    if not ok.any():
+        return None
+    flat = np.where(ok, v, np.inf if how == "min" else -np.inf)
+    k = int(np.argmin(flat) if how == "min" else np.argmax(flat))
+    return tuple(int(i) for i in np.unravel_index(k, v.shape))
+
+
+def mask_text(h: dict) -> str:
+    metric, op, value = h["mask"]
+    return f"{metric} {op} {value:g}"
 
 
 def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list) -> list:
-    """Inputs for plots.sweep_heatmaps: one dict per panel."""
+    """Inputs for plots.sweep_heatmaps: one dict per panel.
+
+    Each: values, n_diverged, n_total (reduce_map), label (colourbar), name, unit, title, signed
+    (a derivative), log_colour (True: log colour scale whenever the values are > 0, the
+    LOG_COLOUR_METRICS; None: follow the data), masked (mask_map; None without a mask), mask
+    (its text), best ((row, column) of the best cell the mask leaves, on the heatmap's own
+    metric only, or None) with how, and mark ({x, y, label} or None).
+    """
+    masked = mask_map(spec, arrays, h)
     panels = []
     for name in names:
         vals, ndiv, ntot = reduce_map(spec, arrays, name, h["x"], h["y"], h["reduce"], h["at"])
         if name.startswith("d_"):
             metric, _, param = name[2:].partition("_d_")
             m_u, p_u = UNITS.get(metric, "-"), UNITS.get(param, "-")
-            label = f"d {metric} / d {param} [{m_u} / {p_u}]"
+            label, unit = f"d {metric} / d {param} [{m_u} / {p_u}]", None
+            title = f"d {metric} / d {param}"
         else:
-            label = label_of(name)
-        panels.append(dict(values=vals, n_diverged=ndiv, n_total=ntot, label=label, signed=name.startswith("d_")))
+            label, unit = label_of(name), UNITS.get(name)
+            title = f"{name}: {METRIC_TEXT[name]}" if name in METRIC_TEXT else name
+        how = h.get("best") if name == h["metric"] else None
+        panels.append(dict(values=vals, n_diverged=ndiv, n_total=ntot, label=label, signed=name.startswith("d_"),
+                           name=name, unit=unit, title=title,
+                           log_colour=True if name in LOG_COLOUR_METRICS else None,
+                           masked=masked, mask=mask_text(h) if h.get("mask") else None,
+                           best=best_cell(vals, masked, how) if how else None, how=how, mark=h.get("mark")))
     return panels
 
 

@@ -69,9 +69,9 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
             st, _ = _style(nm)
             sel = (tt >= zoom[0]) & (tt <= zoom[1])
             ins.plot(tt[sel], v[sel], **st)
-        ins.set_title(f"zoom, t = {zoom[0]:g}-{zoom[1]:g} s", fontsize=9)
+        ins.set_title(f"zoom, t = {zoom[0]:g}-{zoom[1]:g} s", fontsize=10)
         ins.set_xlabel("t [s]")
-        ins.tick_params(labelsize=8)
+        ins.tick_params(labelsize=10)
         ins.grid(alpha=0.3)
         ax.axvspan(zoom[0], zoom[1], color="0.9", zorder=0)
         fig.tight_layout()
@@ -168,24 +168,101 @@ def _cell_edges(v, log):
     return np.exp(e) if log else e
 
 
+#: metres in the unit that reads best for a map's largest value
+_LENGTH_UNITS = ((0.5, 1.0, "m"), (5e-4, 1e3, "mm"), (0.0, 1e6, r"$\mu$m"))
+
+
+def _display_unit(p, fin):
+    """(factor, label) of a panel: lengths in m, mm or um by the largest value; else as given."""
+    if p.get("unit") != "m" or not fin.size:
+        return 1.0, p["label"]
+    big = float(np.max(np.abs(fin)))
+    for lo, factor, unit in _LENGTH_UNITS:
+        if big >= lo:
+            return factor, f"{p.get('name', p['label'].split(' [')[0])} [{unit}]"
+    return 1.0, p["label"]  # pragma: no cover
+
+
+def _plain(v, _pos=None):
+    """A tick label without scientific notation where it stays short (0.001 .. 99999)."""
+    if v == 0:
+        return "0"
+    if 1e-3 <= abs(v) < 1e5:
+        return f"{v:.4g}"
+    exp = int(np.floor(np.log10(abs(v))))
+    man = v / 10.0 ** exp
+    return f"$10^{{{exp}}}$" if np.isclose(man, 1) else f"${man:.2g}\\times10^{{{exp}}}$"
+
+
+def _log_ticks(lo, hi):
+    """Readable ticks for a log range [lo, hi] (lo > 0): decades over wide ranges, 1-2-5 over a
+    few decades, and plain evenly spaced values when the range is short."""
+    from matplotlib.ticker import LogLocator, MaxNLocator
+    decades = np.log10(hi / lo)
+    if decades < 1.0:
+        t = MaxNLocator(5).tick_values(lo, hi)
+    elif decades <= 3.0:
+        t = LogLocator(10, subs=(1.0, 2.0, 5.0)).tick_values(lo, hi)
+    else:
+        t = LogLocator(10, subs=(1.0,), numticks=8).tick_values(lo, hi)
+    t = np.asarray([v for v in t if lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9)])
+    if t.size < 2:  # a very short range: its ends
+        t = np.array([lo, hi])
+    return t
+
+
+def _grid_ticks(axis, values, log):
+    """Ticks of a heatmap's grid axis: at the grid values when they are few (<= 8) or on a
+    short log range (< 2 decades), thinned to at most 7 labels; decades on longer log ranges;
+    never matplotlib's minor-tick labels that run together on a short log axis."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter, NullLocator
+    v = np.asarray(values, float)
+    if log and v.size > 1 and np.log10(v.max() / v.min()) >= 2.0:
+        axis.set_major_locator(LogLocator(10, numticks=12))
+        axis.set_major_formatter(FuncFormatter(_plain))
+        axis.set_minor_locator(LogLocator(10, subs=np.arange(2, 10) * 1.0, numticks=12))
+        axis.set_minor_formatter(NullFormatter())
+    elif log or v.size <= 8:
+        step = int(np.ceil(v.size / 7))
+        axis.set_major_locator(FixedLocator(v[::step]))
+        axis.set_major_formatter(FuncFormatter(_plain))
+        axis.set_minor_locator(NullLocator())
+        axis.set_minor_formatter(NullFormatter())
+
+
 def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title=""):
-    """Heatmaps of sweep results side by side, one panel per dict in ``panels``.
+    """Heatmaps of sweep results, one panel per dict in ``panels`` (ukjax.sweep.heatmap_panels).
 
     Each panel: values (len(y), len(x)) with NaN where every rollout of the cell diverged,
     n_diverged and n_total per cell, a colourbar label, and signed (a derivative: diverging
-    colour map centred on 0). Cells whose rollouts all diverged are grey with a black x; cells
-    where only some diverged carry a small black dot (those rollouts are left out of the cell).
-    A log colour scale is used when a positive quantity spans more than a factor 20.
+    colour map centred on 0); optional: name, unit (a length in m is shown in m, mm or um by
+    its largest value), title, log_colour, masked (hatched cells), mask (its text), best
+    ((row, column), marked with a star, with how), mark ({x, y, label}, a ring).
+    Cells whose rollouts all diverged are grey with a black x; cells where only some diverged
+    carry a small black dot (those rollouts are left out of the cell). Colour scale: log for
+    log_colour panels whose values are all > 0, and for any positive quantity spanning more than
+    a factor 20; linear otherwise. One or two panels sit in a row; three or more in two columns.
     """
     from matplotlib.colors import LogNorm, SymLogNorm, TwoSlopeNorm
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n + 0.6, 4.0), squeeze=False)
+    ncol = n if n <= 2 else 2
+    nrow = int(np.ceil(n / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.3 * nrow + 0.5), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
     xe, ye = _cell_edges(x, xlog), _cell_edges(y, ylog)
-    xc, yc = np.meshgrid(np.asarray(x, float), np.asarray(y, float))
-    for ax, p in zip(axes[0], panels):
-        v = np.asarray(p["values"], float)
+    xv, yv = np.asarray(x, float), np.asarray(y, float)
+    xc, yc = np.meshgrid(xv, yv)
+    handles = {}
+    for ax, p in zip(axes.ravel(), panels):
+        raw = np.asarray(p["values"], float)
+        factor, label = _display_unit(p, raw[np.isfinite(raw)])
+        v = raw * factor
         fin = v[np.isfinite(v)]
-        norm, cmap = None, "viridis"
+        norm, cmap, log_c = None, "viridis", False
         if p.get("signed") and fin.size:
             lim = float(np.max(np.abs(fin))) or 1.0
             small = fin[fin != 0]
@@ -193,32 +270,72 @@ def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title="
             norm = SymLogNorm(linthresh=max(lin, lim * 1e-4), vmin=-lim, vmax=lim) if lim / max(lin, 1e-300) > 100 \
                 else TwoSlopeNorm(0.0, -lim, lim)
             cmap = "RdBu_r"
-        elif fin.size and fin.min() > 0 and fin.max() / fin.min() > 20:
-            norm = LogNorm(fin.min(), fin.max())
+        elif fin.size and fin.min() > 0 and (p.get("log_colour") or fin.max() / fin.min() > 20):
+            lo, hi = float(fin.min()), float(fin.max())
+            if hi <= lo:
+                lo, hi = lo / 1.01, hi * 1.01
+            norm, log_c = LogNorm(lo, hi), True
         cm = plt.get_cmap(cmap).with_extremes(bad="0.8")
         mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(v), cmap=cm, norm=norm, shading="flat")
-        fig.colorbar(mesh, ax=ax, label=p["label"])
+        cb = fig.colorbar(mesh, ax=ax, label=label)
+        if log_c:  # readable ticks on any log range, no run-together minor labels
+            cb.ax.yaxis.set_major_locator(FixedLocator(_log_ticks(norm.vmin, norm.vmax)))
+            cb.ax.yaxis.set_major_formatter(FuncFormatter(_plain))
+            cb.ax.yaxis.set_minor_locator(NullLocator())
         nd, nt = np.asarray(p["n_diverged"]), np.asarray(p["n_total"])
         allbad, somebad = (nd == nt) & (nt > 0), (nd > 0) & (nd < nt)
         if allbad.any():
-            ax.plot(xc[allbad], yc[allbad], "x", color="k", ms=7, mew=1.5, ls="none",
-                    label="all rollouts diverged")
+            ax.plot(xc[allbad], yc[allbad], "x", color="k", ms=7, mew=1.5, ls="none")
+            handles["x"] = Line2D([], [], marker="x", color="k", ms=7, mew=1.5, ls="none",
+                                  label="all rollouts diverged")
         if somebad.any():
-            ax.plot(xc[somebad], yc[somebad], ".", color="k", ms=4, ls="none",
-                    label="some rollouts diverged (excluded)")
-        if allbad.any() or somebad.any():  # below the axes, so that no cell is hidden
-            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=2, frameon=False)
+            ax.plot(xc[somebad], yc[somebad], ".", color="k", ms=4, ls="none")
+            handles["."] = Line2D([], [], marker=".", color="k", ms=4, ls="none",
+                                  label="some rollouts diverged (excluded)")
+        masked = p.get("masked")
+        if masked is not None:
+            hide = np.asarray(masked, bool) & ~allbad
+            for i, j in zip(*np.nonzero(hide)):
+                ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False,
+                                       hatch="///", edgecolor="w", lw=0.0, zorder=3))
+            handles["mask"] = Patch(facecolor="0.55", edgecolor="w", hatch="///",
+                                    label=f"masked: {p.get('mask') or 'mask'}")
+        sub = p.get("title") or ""
+        if p.get("best") is not None:
+            i, j = p["best"]
+            ax.plot(xv[j], yv[i], "*", color="w", mec="k", mew=1.0, ms=15, ls="none", zorder=6)
+            handles["best"] = Line2D([], [], marker="*", color="w", mec="k", mew=1.0, ms=13, ls="none",
+                                     label="best cell" + (" the mask leaves" if masked is not None else ""))
+            sub += (f"\n{p['how']} {_plain(v[i, j])} at {xlabel.split(' [')[0]} = {_plain(xv[j])}, "
+                    f"{ylabel.split(' [')[0]} = {_plain(yv[i])}")
+        elif p.get("how"):
+            sub += f"\nno cell left by the mask ({p.get('mask')})"
+        mark = p.get("mark")
+        if mark:
+            ax.plot(mark["x"], mark["y"], "o", mfc="none", mec="tab:red", mew=2.0, ms=13, ls="none", zorder=7)
+            ax.plot(mark["x"], mark["y"], "+", color="tab:red", mew=1.5, ms=8, ls="none", zorder=7)
+            handles["mark"] = Line2D([], [], marker="o", mfc="none", mec="tab:red", mew=2.0, ms=11, ls="none",
+                                     label=mark["label"])
+        if sub:
+            ax.set_title(sub, fontsize=10)
         if xlog:
             ax.set_xscale("log")
         if ylog:
             ax.set_yscale("log")
+        _grid_ticks(ax.xaxis, xv, xlog)
+        _grid_ticks(ax.yaxis, yv, ylog)
         ax.set_xlim(xe[0], xe[-1])
         ax.set_ylim(ye[0], ye[-1])
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
     if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+        fig.suptitle(title, fontsize=11)
+    bottom = 0.0
+    if handles:  # one legend below the panels, so that no cell is hidden
+        h = list(handles.values())
+        fig.legend(handles=h, loc="lower center", ncol=min(len(h), 3), fontsize=8, frameon=False)
+        bottom = (0.07 if len(h) <= 3 else 0.12) / nrow
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     return fig
 
 

@@ -499,14 +499,20 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
     files.ensure_dir(out_dir)
     res = run_spec(spec, sweep_dir or os.path.join(out_dir, "sweep_fig8_9"), devices=devices,
                    chunk=chunk, progress=progress)
-    h = dict(x="k_a", y="k_b", reduce="mean", at={})
+    # each panel as the spec's [[heatmap]] of its metric draws it (its mark of the paper's gains,
+    # best cell, mask); a metric the spec has no heatmap of: the mean over nothing else
+    plain = dict(x="k_a", y="k_b", reduce="mean", at={})
+    by_metric = {h["metric"]: h for h in spec.heatmaps if (h["x"], h["y"]) == ("k_a", "k_b")}
     kw = core.heatmap_axes(spec, "k_a", "k_b")
     out = {"result": res}
-    for fig, names, title in (("fig08", ["alpha_max"], "Fig. 8: effect of k_a and k_b on max alpha"),
-                              ("fig09", ["e_rms", "e_ss_rms", "e_max"], "Fig. 9: effect of k_a and k_b on the tracking error")):
+    for fig, names, title in (("fig08", ["alpha_max"], r"Fig. 8: effect of $k_a$ and $k_b$ on max $\tilde\alpha$"),
+                              ("fig09", ["e_rms", "e_ss_rms", "e_max"],
+                               r"Fig. 9: effect of $k_a$ and $k_b$ on the tracking error")):
+        panels = [core.heatmap_panels(spec, res.arrays, by_metric.get(m, dict(plain, metric=m)), [m])[0]
+                  for m in names]
         path = os.path.join(out_dir, f"{fig}.png")
-        files.save_figure(plots.sweep_heatmaps(core.heatmap_panels(spec, res.arrays, h, names),
-                                               title=f"{title}\n{core.heatmap_title(spec, h)}", **kw), path)
+        files.save_figure(plots.sweep_heatmaps(panels, title=f"{title}\n{core.heatmap_title(spec, plain)}", **kw),
+                          path)
         out[fig] = path
     return out
 
