@@ -56,7 +56,7 @@ def test_mask_and_best_follow_the_reduction(reduce, op, how):
     left = np.where(expect, np.nan, e)
     k = np.nanargmin(left) if how == "min" else np.nanargmax(left)
     assert p["best"] == np.unravel_index(k, e.shape)
-    assert p["mask"] == f"U_peak {op} {thr:g}" and p["log_colour"] is True and p["unit"] == "m"
+    assert p["mask"] == f"U_peak {op} {thr:g} V" and p["log_colour"] is True and p["unit"] == "m"
 
 
 def test_best_without_mask_and_nothing_left():
@@ -136,7 +136,7 @@ def test_drawing_hatches_star_ring_units_and_colour_scale():
     fin = p["values"][np.isfinite(p["values"])]
     assert mesh.norm.vmin == pytest.approx(fin.min() * 1e6) and mesh.norm.vmax == pytest.approx(fin.max() * 1e6)
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert "masked: U_peak > 25" in legend and "paper" in legend and "all rollouts diverged" in legend
+    assert "masked: U_peak > 25 V" in legend and "paper" in legend and "all rollouts diverged" in legend
     assert "e_ss_rms" in ax.get_title() and "min" in ax.get_title()
     plots.close(fig)
 

@@ -760,7 +760,7 @@ def label_of(name: str) -> str:
     sym = SYMBOLS.get(name)
     if sym is None:
         shown = name
-    elif sym.strip("$").replace("{", "").replace("}", "") == name:
+    elif sym.strip("$").replace("{", "").replace("}", "").replace("\\", "") == name:
         shown = sym
     else:
         shown = f"{name} ({sym})"
@@ -795,8 +795,10 @@ def best_cell(values, masked, how: str):
 
 
 def mask_text(h: dict) -> str:
+    """The mask as a reader sees it: 'U_peak > 24 V' (the number in the metric's unit)."""
     metric, op, value = h["mask"]
-    return f"{metric} {op} {value:g}"
+    unit = UNITS.get(metric, "-")
+    return f"{metric} {op} {value:g}" + ("" if unit == "-" else f" {unit}")
 
 
 def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list) -> list:

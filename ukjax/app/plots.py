@@ -96,7 +96,11 @@ def voltage_figure(records, title=""):
 def limited_voltage_figure(records, U_max, title="", zoom=(10.0, 10.25)):
     """Wheel A's applied voltage for several runs with the limit +-U_max drawn: the whole run,
     and a zoom in which the zero-order holds are visible."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.6))
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.8))
+    t_end = min(float(np.asarray(r["t"])[-1]) for r in records.values())
+    if zoom[1] > t_end:  # a short run: the same width of zoom, in the middle of the run
+        width = min(zoom[1] - zoom[0], t_end / 2)
+        zoom = (t_end / 2, t_end / 2 + width)
     for ax, window in zip(axes, (None, zoom)):
         for i, (name, rec) in enumerate(records.items()):
             t, u = rec["t"], rec["U"][:, 0]
@@ -110,11 +114,12 @@ def limited_voltage_figure(records, U_max, title="", zoom=(10.0, 10.25)):
         ax.grid(alpha=0.3)
     axes[1].text(0.995, 0.5, rf"dashed: $\pm U_{{\max}}$ = $\pm${U_max:g} V", transform=axes[1].transAxes,
                  ha="right", va="center", fontsize=8, bbox=dict(fc="white", ec="none", alpha=0.8))
-    axes[0].legend(loc="lower left", fontsize=8, ncol=len(records), framealpha=0.9)
+    handles, labels = axes[0].get_legend_handles_labels()  # below the panels: no trace hidden
+    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(len(records), 4), frameon=False)
     axes[0].set_xlabel("t [s]")
     axes[1].set_xlabel(f"t [s] (zoom: {zoom[0]:g} to {zoom[1]:g} s, the held voltages)")
     axes[0].set_title(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     return fig
 
 
@@ -129,7 +134,7 @@ def error_figure(records, title="", t_s=None):
     for ax in axes:
         ax.set_xlabel("t [s]")
         ax.set_ylabel(r"$\|e(t)\|$ [m]")
-        ax.grid(alpha=0.3, which="both")
+        ax.grid(alpha=0.3)
         if t_s is not None:  # e_max and e_ss_rms are taken after t_s: say so on the line
             ax.axvline(t_s, color="0.35", lw=1.0, ls=":",
                        label=f"$t_s$ = {t_s:g} s (e_max, e_ss_rms after it)")
@@ -138,6 +143,7 @@ def error_figure(records, title="", t_s=None):
     axes[0].legend(fontsize=8)
     axes[0].set_title(title or "Tracking error")
     axes[1].set_title("same, log scale")
+    fig.tight_layout()
     return fig
 
 
@@ -188,10 +194,19 @@ def _plain(v, _pos=None):
     if v == 0:
         return "0"
     if 1e-3 <= abs(v) < 1e5:
-        return f"{v:.4g}"
+        for digits in (4, 6):
+            text = f"{v:.{digits}g}"
+            if "e" not in text:
+                return text
     exp = int(np.floor(np.log10(abs(v))))
     man = v / 10.0 ** exp
     return f"$10^{{{exp}}}$" if np.isclose(man, 1) else f"${man:.2g}\\times10^{{{exp}}}$"
+
+
+def _short(label):
+    """'eps ($\\varepsilon$) [-]' -> '$\\varepsilon$'; '$k_a$ [-]' -> '$k_a$'."""
+    head = label.split(" [")[0]
+    return head.split(" (", 1)[1].rstrip(")") if " ($" in head else head
 
 
 def _log_ticks(lo, hi):
@@ -306,8 +321,10 @@ def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title="
             ax.plot(xv[j], yv[i], "*", color="w", mec="k", mew=1.0, ms=15, ls="none", zorder=6)
             handles["best"] = Line2D([], [], marker="*", color="w", mec="k", mew=1.0, ms=13, ls="none",
                                      label="best cell" + (" the mask leaves" if masked is not None else ""))
-            sub += (f"\n{p['how']} {_plain(v[i, j])} at {xlabel.split(' [')[0]} = {_plain(xv[j])}, "
-                    f"{ylabel.split(' [')[0]} = {_plain(yv[i])}")
+            unit = label.rsplit("[", 1)[1].rstrip("]") if label.endswith("]") else "-"
+            unit = "" if unit == "-" else " " + unit
+            sub += (f"\n{p['how']} {_plain(v[i, j])}{unit} at {_short(xlabel)} = {_plain(xv[j])}, "
+                    f"{_short(ylabel)} = {_plain(yv[i])}")
         elif p.get("how"):
             sub += f"\nno cell left by the mask ({p.get('mask')})"
         mark = p.get("mark")
@@ -331,10 +348,15 @@ def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title="
     if title:
         fig.suptitle(title, fontsize=11)
     bottom = 0.0
-    if handles:  # one legend below the panels, so that no cell is hidden
-        h = list(handles.values())
+    h = list(handles.values())
+    spare = axes.ravel()[n:]
+    if h and spare.size:  # one legend, in an empty slot of the grid
+        spare[0].set_visible(True)
+        spare[0].axis("off")
+        spare[0].legend(handles=h, loc="center", fontsize=9, frameon=False)
+    elif h:  # one legend below the panels, so that no cell is hidden
         fig.legend(handles=h, loc="lower center", ncol=min(len(h), 3), fontsize=8, frameon=False)
-        bottom = (0.07 if len(h) <= 3 else 0.12) / nrow
+        bottom = (0.06 if len(h) <= 3 else 0.11) / nrow
     fig.tight_layout(rect=(0, bottom, 1, 1))
     return fig
 
