@@ -1,5 +1,6 @@
 """What a newcomer reads first (issue 13): `ukjax params`, `ukjax bounds` as a table (and
-`--json` as before), progress lines of `reproduce` on a terminal only."""
+`--json` as before), progress lines of `reproduce` on a terminal only; the paper figures (ideal
+path on top, zoom beside the curve, labelled t_s, alpha-tilde)."""
 import io
 import json
 
@@ -109,3 +110,60 @@ def test_reproduce_prints_a_line_per_stage_on_a_terminal(tmp_path, capsys, monke
     assert lines[0].startswith(f"ukjax reproduce: [1/{n}] circle, ARC") and f"[{n}/{n}]" in lines[-1]
     assert any("Theorem 1" in ln for ln in lines)
     assert out.strip().startswith("wrote ")
+
+
+# --- the paper figures a newcomer looks at (issue 13), on a synthetic record ---
+
+def _record(T=12.0, n=1201):
+    import numpy as np
+    t = np.linspace(0.0, T, n)
+    x_d = np.stack([1 + 0.5 * np.cos(t), 0.5 + 0.5 * np.sin(t), 0 * t], axis=1)
+    q = x_d + 0.05 * np.exp(-3 * t)[:, None]
+    U = np.stack([10 * np.sin(t + k) for k in range(3)], axis=1)
+    return dict(t=t, q=q, x_d=x_d, e=q - x_d, U=U, alpha=0.1 + 0.01 * t[:, None], t_s=2.0)
+
+
+def test_paper_figures_ideal_on_top_zoom_beside_ts_labelled_alpha_tilde():
+    import numpy as np
+
+    from ukjax.app import plots
+    rec = _record()
+    recs = {"arc": rec, "pid": dict(rec, q=rec["q"] + 0.01)}
+    fig = plots.path_figure(recs)  # figs 2, 10: the ideal path dashed, above both robots' paths
+    ax = fig.axes[0]
+    ideal = next(ln for ln in ax.lines if ln.get_label() == "ideal trajectory")
+    assert ideal.get_linestyle() not in ("-", "None")  # dashed
+    robots = [ln for ln in ax.lines if ln.get_label() in ("adaptive robust control", "PID control")]
+    assert all(ideal.get_zorder() > ln.get_zorder() for ln in robots)
+    plots.close(fig)
+    fig = plots.axis_figure(recs, 0, zoom=(0.0, 1.5))  # fig 3: the zoom is a panel of its own
+    main_ax, zoom = fig.axes
+    a, b = main_ax.get_position(), zoom.get_position()
+    assert a.x1 < b.x0  # beside the curve, not over it
+    assert all(t.get_fontsize() >= 10 for t in zoom.get_xticklabels() + zoom.get_yticklabels())
+    plots.close(fig)
+    fig = plots.error_figure(recs, t_s=2.0)  # figs 6, 13: the t_s line is labelled on both panels
+    for ax in fig.axes:
+        vlines = [ln for ln in ax.lines if np.allclose(ln.get_xdata(), 2.0)]
+        assert vlines and "$t_s$ = 2 s" in vlines[0].get_label()
+        assert any(t.get_text() == "$t_s$ = 2 s" for t in ax.texts)
+    plots.close(fig)
+    fig = plots.alpha_figure(rec)  # fig 7: title and axis name the same quantity, alpha-tilde
+    ax = fig.axes[0]
+    assert r"\tilde\alpha" in ax.get_title() and r"\tilde\alpha" in ax.get_ylabel()
+    plots.close(fig)
+
+
+def test_limited_voltage_zoom_stays_inside_a_short_run():
+    import numpy as np
+
+    from ukjax.app import plots
+    rec = _record(T=4.0, n=401)
+    fig = plots.limited_voltage_figure({"ARC": rec, "PID": rec}, U_max=24.0)  # zoom asked at 10 s
+    zoom = fig.axes[1]
+    drawn = [ln for ln in zoom.lines if len(ln.get_xdata()) > 2]
+    assert len(drawn) == 2
+    for ln in drawn:
+        x = np.asarray(ln.get_xdata())
+        assert 0.0 <= x.min() and x.max() <= 4.0
+    plots.close(fig)

@@ -115,16 +115,17 @@ def tune_report_runs(rep, cfg):
     return out
 
 
-def write_files(folder, runs, title=""):
+def write_files(folder, runs, title="", heading=None):
     """compare.png, compare.csv and compare.md of ``runs`` ([(label, metrics, settings, record)];
-    a run whose record is None is left out of the figure) in ``folder``; returns their paths."""
+    a run whose record is None is left out of the figure) in ``folder``; returns their paths.
+    heading: compare.md's first line (default: "Run comparison")."""
     from . import plots
     fig = plots.compare_figure([(lb, rec) for lb, _, _, rec in runs if rec is not None],
                                title=title or "ukjax compare: " + ", ".join(lb for lb, *_ in runs))
     paths = [os.path.join(folder, n) for n in ("compare.png", "compare.csv", "compare.md")]
     files.save_figure(fig, paths[0])
     files.write_text(paths[1], compare_csv(runs))
-    files.write_text(paths[2], compare_markdown(runs))
+    files.write_text(paths[2], compare_markdown(runs, **({"heading": heading} if heading else {})))
     return paths
 
 
@@ -203,12 +204,20 @@ def compare_csv(runs) -> str:
     return buf.getvalue()
 
 
-def compare_markdown(runs, figure="compare.png") -> str:
+def _with_unit(name):
+    """'e_rms [m]', 'U_peak [V]'; a name without a unit (or a flag) stays as it is."""
+    from ..sweep import UNITS
+    unit = UNITS.get(name[:-len("_held_out")] if name.endswith("_held_out") else name)
+    return f"{name} [{unit.replace('$^2$', '^2')}]" if unit and unit != "-" else name
+
+
+def compare_markdown(runs, figure="compare.png", heading="Run comparison (`ukjax compare`)") -> str:
     labels = [r[0] for r in runs]
     metrics, diff = metric_names(runs), differing_settings(runs)
     head = "| metric | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels)
-    lines = ["# Run comparison (`ukjax compare`)", "", head]
-    lines += ["| " + k + " | " + " | ".join(_cell(m.get(k)) for _, m, _, _ in runs) + " |" for k in metrics]
+    lines = [f"# {heading}", "", head]
+    lines += ["| " + _with_unit(k) + " | " + " | ".join(_cell(m.get(k)) for _, m, _, _ in runs) + " |"
+              for k in metrics]
     lines += ["", "## Settings that differ", ""]
     if diff:
         lines += [head.replace("| metric |", "| setting |")]

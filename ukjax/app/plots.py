@@ -507,7 +507,7 @@ def compare_figure(runs, title=""):
     aa.set_ylabel(r"$\tilde\alpha$ [-]")
     aa.set_title(r"adaptive parameter $\tilde\alpha(t)$ (PID: constant)")
     for ax in axes.ravel():
-        ax.grid(alpha=0.3, which="both")
+        ax.grid(alpha=0.3)
     for ax in (ap, ae, aa):
         ax.legend(fontsize=7)
     au.legend(fontsize=6, ncol=max(1, len(runs)))

@@ -192,8 +192,10 @@ FIG_NUMBERS = {
 FIG_CAPTIONS = {
     "fig02": "Trajectory of the robot centre point (circle)", "fig03": "X-axis trajectory of the centre point",
     "fig04": "Y-axis trajectory of the centre point", "fig05": "Control input (wheel voltages)",
-    "fig06": "Error comparison, ARC vs PID", "fig07": "Adaptive parameter alpha_tilde(t)",
-    "fig08": "Effect of k_a and k_b on alpha_max", "fig09": "Effect of k_a and k_b on the mean error",
+    "fig06": "Error comparison, ARC vs PID", "fig07": "Adaptive parameter alpha-tilde(t)",
+    "fig08": "Effect of k_a and k_b on alpha_max (ring: the paper's k_a = 2, k_b = 0.1)",
+    "fig09": "Effect of k_a and k_b on the tracking error: e_rms, e_ss_rms, e_max (ring: the paper's "
+             "gains; star: the best cell)",
     "fig10": "Square trajectory tracking", "fig11": "X-axis trajectory (square)",
     "fig12": "Y-axis trajectory (square)", "fig13": "Tracking error (square)",
 }

@@ -194,7 +194,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
     files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
                                              res.best_step, title=f"tuning {what}"), path("loss.png"))
     # before and after, as `ukjax compare` draws and tabulates runs: compare.png, .csv, .md
-    compare.write_files(stage, compare.tune_report_runs(rep, cfg), title=f"{what}: before and after tuning")
+    compare.write_files(stage, compare.tune_report_runs(rep, cfg), title=f"{what}: before and after tuning",
+                        heading=f"Before and after tuning: {what} (nominal plant)")
     files.write_json(path("run.json"), run_info)
     files.write_json(path("gains.json"), gains_file(cfg, rep.params, names))
     summary = summary_dict(rep)
