@@ -8,6 +8,7 @@ written for a single rollout; batch.py vmaps it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple, Optional, Union
 
@@ -199,7 +200,7 @@ def rollout(cfg: Config, p: Params, index=0):
         objective is computed from them outside the rollout: objective.objective).
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
-    p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
+    p = _spread(Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p)), index)
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
         raise ValueError("record_every must be smaller than the number of steps")
     con = cfg.constraint
@@ -235,6 +236,25 @@ def rollout(cfg: Config, p: Params, index=0):
             compensate=compensate)
     metrics["diverged"] = code == integrate.RESULTS.diverged
     return _finite_metrics(metrics), recs
+
+
+def _spread(p: Params, index) -> Params:
+    """p with every field batched whenever any field (or the rollout index) is: each field plus
+    an exact zero that depends on all of them (v + 0 = v, so no number changes).
+
+    Under vmap with only a few swept fields (batch.py, tune's plant batches) the rest of p are
+    scalars, and XLA:CPU then fuses the step very differently: the scalar time-and-parameter
+    terms are folded into the batched kernels and the cheap heading polynomials are duplicated
+    into every consumer. Measured on the batch runner (float64, B = 1024 per device, circle, ARC):
+    the sampled loop at Tc = dt compiled to 5550 instructions in its while body against 3003
+    with every field batched, and ran at 0.51-0.64x the continuous loop against 0.95-1.05x
+    (benchmarks/RESULTS.md). The zero is finite-guarded, so an unused non-finite field (U_max =
+    inf) stays what it is and poisons nothing; it is computed once, outside the time loop.
+    """
+    dtype = jnp.result_type(float)
+    vals = list(p) + [jnp.asarray(index).astype(dtype)]
+    zero = functools.reduce(jnp.add, [jnp.where(jnp.isfinite(v), v * 0.0, 0.0) for v in vals])
+    return Params(*(v + zero for v in p))
 
 
 def _finite_metrics(metrics: dict) -> dict:
