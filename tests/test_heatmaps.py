@@ -179,3 +179,15 @@ def test_three_panels_wrap_into_two_columns():
 ])
 def test_listed_axis_is_log_only_when_positive_and_geometric(vals, log):
     assert sweep._looks_log(vals) is log
+
+
+def test_shipped_specs_mark_the_papers_point_on_the_grid():
+    from ukjax.app.sweep import load_spec, spec_path
+    spec = load_spec(spec_path("fig8_9.toml"))
+    for h in spec.heatmaps:  # Figs. 8-9: every map rings k_a = 2, k_b = 0.1, a grid point
+        assert (h["mark"]["x"], h["mark"]["y"]) == (2.0, 0.1)
+        assert np.isclose(spec.grid["k_a"], 2.0).any() and np.isclose(spec.grid["k_b"], 0.1).any()
+    assert {h["metric"]: h["best"] for h in spec.heatmaps} == {"alpha_max": None, "e_rms": "min",
+                                                               "e_ss_rms": "min", "e_max": "min"}
+    hw = load_spec(spec_path("hardware.toml"))
+    assert hw.heatmaps[0]["mask"] == ("U_peak", ">", 24.0) and hw.heatmaps[0]["best"] == "min"

@@ -310,9 +310,11 @@ def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title="
         masked = p.get("masked")
         if masked is not None:
             hide = np.asarray(masked, bool) & ~allbad
-            for i, j in zip(*np.nonzero(hide)):
+            for i, j in zip(*np.nonzero(hide)):  # white hatches on dark cells, black on light ones
+                r, g, b, _ = cm(mesh.norm(v[i, j])) if np.isfinite(v[i, j]) else (0.8, 0.8, 0.8, 1)
+                ink = "k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w"
                 ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False,
-                                       hatch="///", edgecolor="w", lw=0.0, zorder=3))
+                                       hatch="///", edgecolor=ink, lw=0.0, zorder=3))
             handles["mask"] = Patch(facecolor="0.55", edgecolor="w", hatch="///",
                                     label=f"masked: {p.get('mask') or 'mask'}")
         sub = p.get("title") or ""
