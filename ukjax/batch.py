@@ -7,13 +7,15 @@ function is traced and compiled once and reused for every chunk.
 
 Devices. On CPU the CLI creates one XLA host device per core before JAX starts
 (``--xla_force_host_platform_device_count``), so both cores of a 2-core laptop are busy. On a
-GPU machine ``jax.devices()`` lists the GPUs and nothing else changes. On several hosts, call
-``jax.distributed.initialize()`` in every process (before any other JAX call; on SLURM or
-Cloud TPU it needs no arguments, elsewhere ``coordinator_address``, ``num_processes`` and
-``process_id``), then run the same program everywhere: the mesh spans ``jax.devices()`` (all
-hosts), each process feeds only its own shards (``jax.make_array_from_callback``) and results
-are gathered with ``multihost_utils.process_allgather``; every process gets every result, and
-only process 0 should write files (``sweep.py`` does so).
+GPU machine ``jax.devices()`` lists the GPUs and nothing else changes. On several processes
+(``--distributed``; ukjax.app.distributed calls ``jax.distributed.initialize`` in every process
+before any other JAX call) the same program runs everywhere: the mesh spans ``jax.devices()``
+(the devices of every process, in process order), so a chunk's rows are split over the
+processes; each process feeds only its own shards (``jax.make_array_from_callback`` calls back
+for the addressable ones alone; ``local_rows`` counts them) and the results are gathered with
+``multihost_utils.process_allgather``: every process gets every result, and only process 0
+writes files (app/sweep.py). A rollout's bits do not depend on its batch, its position in it or
+the device that ran it, so a chunk gives the same bits on any number of processes and devices.
 """
 from __future__ import annotations
 
@@ -38,8 +40,21 @@ DEFAULT_CHUNK = 1024
 
 
 def device_mesh(devices: Optional[int] = None) -> Mesh:
-    """A 1-D Mesh named 'batch' over the first ``devices`` devices (default: all, every host)."""
+    """A 1-D Mesh named 'batch' over the first ``devices`` devices (default: all, every host).
+
+    On several processes ``devices`` counts the devices of each process: the mesh holds the
+    first ``devices`` devices of every process, in process order.
+    """
     devs = jax.devices()
+    if jax.process_count() > 1:
+        per: dict = {}
+        for d in devs:
+            per.setdefault(d.process_index, []).append(d)
+        fewest = min(len(v) for v in per.values())
+        n = fewest if devices is None else int(devices)
+        if not 1 <= n <= fewest:
+            raise ValueError(f"devices must be between 1 and {fewest} (the devices of each process), got {n}")
+        return Mesh(np.array([d for p in sorted(per) for d in per[p][:n]]), ("batch",))
     n = len(devs) if devices is None else int(devices)
     if not 1 <= n <= len(devs):
         raise ValueError(f"devices must be between 1 and {len(devs)} (the devices available), got {n}")
@@ -155,10 +170,21 @@ def _to_device(runner: Runner, values: np.ndarray):
 
 
 def _to_host(x) -> np.ndarray:
-    if jax.process_count() > 1:
+    """The whole of a batch-sharded result, on every process (an all-gather across processes)."""
+    if not x.is_fully_addressable:
         from jax.experimental import multihost_utils
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
     return np.asarray(x)
+
+
+def local_rows(runner: Runner, n: int) -> int:
+    """How many of a chunk's first ``n`` rows (the rest is padding) this process's devices run."""
+    sharding = NamedSharding(runner.mesh, PartitionSpec("batch"))
+    count = 0
+    for index in sharding.addressable_devices_indices_map((runner.rows,)).values():
+        a, b, _ = index[0].indices(runner.rows)
+        count += max(0, min(b, n) - a)
+    return count
 
 
 def run_chunk(runner: Runner, values: np.ndarray, base: Params, start: int = 0) -> dict:

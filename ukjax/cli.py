@@ -88,6 +88,22 @@ def _hardware(p):
                    help="freeze: no adaptation / PID integration while a wheel saturates (default none)")
 
 
+def _distributed(p):
+    """The launch flags of a run over several processes (issue 11, ukjax.app.distributed)."""
+    p.add_argument("--distributed", action="store_true",
+                   help="one of several processes running this same command (jax.distributed): the batch is "
+                   "split over the devices of every process; process 0 writes the files")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0, where the processes meet (default: detected on SLURM and other clusters)")
+    p.add_argument("--num-processes", type=int, default=None, metavar="N",
+                   help="number of processes (default: detected on SLURM and other clusters)")
+    p.add_argument("--process-id", type=int, default=None, metavar="I",
+                   help="this process's number, 0 to N-1 (default: detected on SLURM and other clusters)")
+    p.add_argument("--init-timeout", type=float, default=None, metavar="SECONDS",
+                   help="how long to wait for every process to connect before giving up with one line "
+                   "(default 120)")
+
+
 class _Formatter(argparse.HelpFormatter):
     """Help with each flag's default appended, unless it has none (None, False) or says it."""
 
@@ -151,13 +167,15 @@ def build_parser():
     p.add_argument("--resume", action="store_true", help="skip chunks already written in DIR")
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's outputs in DIR (removes only the files ukjax writes)")
-    p.add_argument("--devices", type=int, default=None, metavar="N", help="number of devices to shard over (default: all)")
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="number of devices to shard over, per process with --distributed (default: all)")
     p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
     _hardware(p)
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
+    _distributed(p)
 
     p = sub.add_parser("tune", help="gradient-based gain tuning with optax")
     _common(p)
@@ -179,6 +197,9 @@ def build_parser():
                    help="folder for gains.json, history.csv, summary.json, run.json and figures (created)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    _distributed(p)
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="CPU host devices to shard the --robust plants over, per process (default: one per core)")
 
     p = sub.add_parser("bounds", help="Theorem 1 as numbers (eqs. 20-21, 47-49), optionally checked by a rollout")
     _common(p, controller=False)
@@ -228,9 +249,10 @@ def main(argv=None):
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as err:  # a command may say what is kept and how to go on
-        print(f"ukjax {args.command}: interrupted" + (f"; {err}" if str(err) else ""), file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:  # a command may say what is kept and how to go on (SIGTERM: 143)
+        print(f"ukjax {args.command}: {getattr(err, 'what', 'interrupted')}" + (f"; {err}" if str(err) else ""),
+              file=sys.stderr)
+        return getattr(err, "exit_code", 130)
     return int(code or 0)
 
 

@@ -266,7 +266,8 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
       resume: skip the chunks already in out_dir/chunks (same spec required); every chunk is
         checked (zip CRC and the stored checksum) and a damaged one is run again (``warn``).
         A missing or damaged chunks/state.json is rebuilt from the chunks; nothing is deleted.
-      devices, chunk: devices to shard over and rollouts per device per chunk (batch.py).
+      devices, chunk: devices to shard over and rollouts per device per chunk (batch.py); on
+        several processes ``devices`` counts the devices of each process.
       sensitivity: also d metric / d grid parameter at every point (forward mode).
       progress: tqdm bar on stderr.
       T, dt: override the spec's horizon and step.
@@ -274,49 +275,63 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
       hardware: {control_period, delay, saturation, anti_windup} overriding the spec's [sweep].
       overwrite: replace another run's outputs in out_dir (only the files ukjax writes).
     Returns:
-      SweepResult(spec, arrays, meta, figures).
+      SweepResult(spec, arrays, meta, figures) (on processes other than 0: no arrays, no figures).
     Raises:
       ValueError / OSError (one line) before any compute for a bad spec, a sweep too big for the
       memory or the disk, a bad output name, a folder in use or holding another run.
     Files: the chunks are written atomically and durably; results, heatmaps and the spec copy
     after the compute; meta.json last: a folder without meta.json holds no finished sweep.
+
+    Several processes (after ``jax.distributed.initialize``, app/distributed.py): every process
+    calls this with the same arguments; each chunk is split over the devices of all processes
+    and process 0 alone touches out_dir (the lock, the checks, the chunks, the results; the other
+    processes need not see the folder). Every decision of process 0 (a refusal, the chunks a
+    resume skips, a failed write) reaches every process, so all go on or all stop together.
     """
     import jax
     from .. import batch
+    from . import distributed as dist
 
     t_start = time.perf_counter()
+    writer = jax.process_index() == 0
+    if not writer:  # one voice: process 0 says what happens (errors are said by every process)
+        log = warn = None
     warn = warn or log
     itemsize = 8 if jax.config.jax_enable_x64 else 4
-    was_spec = isinstance(spec, core.Spec)
-    spec = load_spec(spec, T=T, dt=dt, hardware=hardware, budget=sweep_budget(out_dir, sensitivity, itemsize))
-    if was_spec:
-        sweep_budget(out_dir, sensitivity, itemsize)(spec.n, len(spec.grid))
-    n_dev = batch.device_mesh(devices).size
-    chunk = core.even_chunk(spec.group_size, chunk, n_dev, batch.DEFAULT_CHUNK)
-    files.check_writable(out_dir)
-    for name in output_names(spec, sensitivity):
-        files.check_name(out_dir, name, "output name")
-    fp = core.fingerprint(spec, sensitivity)
-    writer = jax.process_index() == 0
-    held = (files.locked_output(out_dir, CMD, fp, overwrite=overwrite, prefix="--resume: " if resume else "",
-                                other="a different spec, precision or --sensitivity setting") if writer
-            else contextlib.nullcontext(None))
-    with held as folder:
-        return _run_held(spec, out_dir, folder, fp, writer, resume=resume, devices=devices, chunk=chunk,
-                         n_dev=n_dev, sensitivity=sensitivity, progress=progress, log=log, warn=warn,
-                         t_start=t_start)
+    with contextlib.ExitStack() as stack:
+        err = plan = folder = None
+        try:
+            budget = sweep_budget(out_dir, sensitivity, itemsize) if writer else None
+            was_spec = isinstance(spec, core.Spec)
+            spec = load_spec(spec, T=T, dt=dt, hardware=hardware, budget=budget)
+            if was_spec and budget is not None:
+                budget(spec.n, len(spec.grid))
+            n_dev = batch.device_mesh(devices).size
+            chunk = core.even_chunk(spec.group_size, chunk, n_dev, batch.DEFAULT_CHUNK)
+            fp = core.fingerprint(spec, sensitivity)
+            if writer:
+                files.check_writable(out_dir)
+                for name in output_names(spec, sensitivity):
+                    files.check_name(out_dir, name, "output name")
+                folder = stack.enter_context(
+                    files.locked_output(out_dir, CMD, fp, overwrite=overwrite, prefix="--resume: " if resume else "",
+                                        other="a different spec, precision or --sensitivity setting"))
+                plan = _plan(spec, out_dir, fp, resume, chunk * n_dev, warn)
+        except (ValueError, OSError) as e:
+            err = e
+        plan = dist.share(plan, err)  # process 0's refusal, or its plan, on every process
+        return _run_held(spec, out_dir, folder, fp, writer, plan, devices=devices, chunk=chunk,
+                         n_dev=n_dev, sensitivity=sensitivity, progress=progress, log=log, t_start=t_start)
 
 
-def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_dev, sensitivity,
-              progress, log, warn, t_start):
-    import jax
-    from .. import batch
-
+def _plan(spec, out_dir, fp, resume, default_rows, warn) -> dict:
+    """Process 0, holding out_dir: the chunk layout and the chunks already done (resume), with
+    chunks/state.json written and a fresh run's old chunks removed. {'rows', 'done'}."""
     for msg in spec.warnings if warn else ():  # after every check: bad input gives no warning first
         warn(msg)
     chunks_dir = os.path.join(out_dir, "chunks")
     meta_path = os.path.join(out_dir, "meta.json")
-    if writer and os.path.exists(meta_path):
+    if os.path.exists(meta_path):
         os.remove(meta_path)  # meta.json marks a finished run: not while this one runs
     state = None
     rows = None
@@ -332,44 +347,59 @@ def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_de
             if n_found and warn:
                 warn(f"{os.path.join(chunks_dir, 'state.json')!r} {why}: rebuilt from the {n_found} "
                      "chunks already there")
-    wrt = core.sensitivity_params(spec) if sensitivity else ()
-    runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
     if rows is None:
-        rows = runner.rows
-    if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
-        chunk = math.ceil(rows / n_dev)
-        runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
-    if writer:
-        files.ensure_dir(chunks_dir)
-        if not resume:  # a fresh run of this same run (or after --overwrite): its own old chunks go
-            for f in os.listdir(chunks_dir):
-                if f.startswith("chunk_") and f.endswith(".npz"):
-                    os.remove(os.path.join(chunks_dir, f))
-        if state is None:
-            files.write_json(os.path.join(chunks_dir, "state.json"),
-                             {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
-    n, samples = spec.n, core.sample_random(spec.random) if spec.random else None
-    ranges = chunk_ranges(spec, rows)
-    n_chunks = len(ranges)
-    done = set()
+        rows = default_rows
+    files.ensure_dir(chunks_dir)
+    if not resume:  # a fresh run of this same run (or after --overwrite): its own old chunks go
+        for f in os.listdir(chunks_dir):
+            if f.startswith("chunk_") and f.endswith(".npz"):
+                os.remove(os.path.join(chunks_dir, f))
+    if state is None:
+        files.write_json(os.path.join(chunks_dir, "state.json"),
+                         {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
+    done = []
     if resume:
-        for i, (a, z) in enumerate(ranges):
+        for i, (a, z) in enumerate(chunk_ranges(spec, rows)):
             path = _chunk_file(out_dir, i)
             if not os.path.exists(path):
                 continue
             c, why = _read_chunk(path)
             if c is not None and (c["__fingerprint"], c["__start"], c["__stop"]) == (fp, a, z):
-                done.add(i)
+                done.append(i)
             elif warn:
                 warn(f"chunk {path!r} is damaged ({why or 'another layout'}); running it again")
+    return {"rows": int(rows), "done": done}
+
+
+def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev, sensitivity,
+              progress, log, t_start):
+    import socket
+
+    import jax
+    from .. import batch
+    from . import distributed as dist
+
+    several = jax.process_count() > 1
+    meta_path = os.path.join(out_dir, "meta.json")
+    rows, done = plan["rows"], set(plan["done"])
+    wrt = core.sensitivity_params(spec) if sensitivity else ()
+    runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
+    if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
+        chunk = math.ceil(rows / n_dev)
+        runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
+    n, samples = spec.n, core.sample_random(spec.random) if spec.random else None
+    ranges = chunk_ranges(spec, rows)
+    n_chunks = len(ranges)
     if done and log:
         log(f"resuming: {len(done)} of {n_chunks} chunks already done")
     t_run = time.perf_counter()
     computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
+    mine = 0  # rollouts this process's devices ran
     todo = sum(z - a for i, (a, z) in enumerate(ranges) if i not in done)
-    bar = _Bar(todo, progress)
+    bar = _Bar(todo, progress and writer)
     base = core.base_params(spec)
     size = spec.group_size
+    step = 0  # chunks run so far, the same count in every process (the preemption sync point)
     try:
         for i, (start, stop) in enumerate(ranges):
             if i in done:
@@ -378,8 +408,15 @@ def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_de
             # rollout indices, which key the measurement noise
             cfg_g = spec.groups[start // size]
             run_g = runner if cfg_g == spec.cfg else batch.make_runner(cfg_g, spec.swept, chunk, devices, wrt)
-            outputs = batch.run_chunk(run_g, core.row_values(spec, start, stop, samples), base, start)
+            try:
+                outputs = batch.run_chunk(run_g, core.row_values(spec, start, stop, samples), base, start)
+            except (ValueError, RuntimeError) as err:
+                if not several:
+                    raise
+                # the runtime's words when a peer is gone (gloo: "connection reset by peer")
+                raise dist.PeerLost(f"lost contact with another process ({dist._one_line(err)})") from None
             computed += stop - start
+            mine += batch.local_rows(run_g, stop - start)
             bar.update(stop - start)
             if first is None:
                 first = (computed, time.perf_counter() - t_run)
@@ -387,16 +424,27 @@ def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_de
                     left = first[1] * (todo - computed) / computed
                     log(f"first chunk: {first[1]:.3g} s; at most about {left:.3g} s left "
                         "(the first chunk includes compiling)")
+            err = None
             if writer:
-                outputs = {k: np.asarray(v) for k, v in outputs.items()}
-                extra = {"__fingerprint": np.array(fp), "__start": np.array(start), "__stop": np.array(stop),
-                         "__sha256": np.array(_checksum(outputs))}
-                files.write_npz(_chunk_file(out_dir, i), **outputs, **extra)
+                try:
+                    outputs = {k: np.asarray(v) for k, v in outputs.items()}
+                    extra = {"__fingerprint": np.array(fp), "__start": np.array(start), "__stop": np.array(stop),
+                             "__sha256": np.array(_checksum(outputs))}
+                    files.write_npz(_chunk_file(out_dir, i), **outputs, **extra)
+                except OSError as e:  # a full disk: every process stops with process 0's words
+                    err = e
+            dist.settle(err)
+            if dist.preempted(step):  # SIGTERM in any process: all stop here, this chunk kept
+                raise dist.Terminated()
+            step += 1
     finally:
         bar.close()
     run_s = time.perf_counter() - t_run
-    # on several hosts every process runs every chunk; process 0 alone writes and reads files
-    arrays = assemble(spec, out_dir, n_chunks, rows, samples) if writer else {}
+    # what each process ran (the evidence that the work was split, not repeated)
+    per_process = dist.exchange(None, {"host": socket.gethostname(), "devices": len(jax.local_devices()),
+                                       "mesh_devices": sum(d.process_index == jax.process_index()
+                                                           for d in runner.mesh.devices.flat),
+                                       "rollouts": mine})
     wall = time.perf_counter() - t_start
     steps = computed * spec.cfg.n_steps
     meta = {
@@ -404,6 +452,8 @@ def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_de
         "versions": _versions(), "dtype": core.dtype_name(),
         "devices": [str(d) for d in runner.mesh.devices.flat], "n_devices": int(runner.mesh.size),
         "platform": jax.devices()[0].platform, "processes": jax.process_count(),
+        "rollouts_per_process": [p["rollouts"] for p in per_process],
+        "per_process": per_process,
         "chunk": runner.rows // runner.mesh.size, "chunk_rows": rows, "n_chunks": n_chunks,
         "resumed_chunks": len(done), "sensitivity": bool(sensitivity),
         "rollouts": n, "computed_rollouts": computed, "n_steps": spec.cfg.n_steps,
@@ -414,28 +464,33 @@ def _run_held(spec, out_dir, folder, fp, writer, *, resume, devices, chunk, n_de
         "rollout_steps_per_s_steady": ((computed - first[0]) * spec.cfg.n_steps / (run_s - first[1])
                                        if first and computed > first[0] else None),
         "first_chunk_s": first[1] if first else None,
-        "n_diverged": int(np.count_nonzero(arrays["diverged"])) if writer else None,
-        "n_chattering": (int(np.count_nonzero(arrays["chattering"])) if writer and "chattering" in arrays
-                         else None),
+        "n_diverged": None, "n_chattering": None,
     }
-    figures = []
-    if writer:
+    arrays, figures, err = {}, [], None
+    if writer:  # process 0 alone reads the chunks back and writes the results
         names = output_names(spec, sensitivity)
         try:
-            write_results(spec, out_dir, arrays, meta, samples)
-            figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
-            meta["wall_s"] = time.perf_counter() - t_start
-            if computed:
-                meta["rollout_steps_per_s"] = steps / meta["wall_s"]
-            files.write_json(meta_path, meta)  # last: marks a finished run
-        except BaseException:
-            # no partial results: what this stage wrote goes (the chunks stay, for --resume)
-            for name in names:
-                p = os.path.join(out_dir, name)
-                if name != "chunks" and os.path.isfile(p):
-                    os.remove(p)
-            raise
-        folder.finish(names)
+            arrays = assemble(spec, out_dir, n_chunks, rows, samples)
+            meta["n_diverged"] = int(np.count_nonzero(arrays["diverged"]))
+            meta["n_chattering"] = int(np.count_nonzero(arrays["chattering"])) if "chattering" in arrays else None
+            try:
+                write_results(spec, out_dir, arrays, meta, samples)
+                figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
+                meta["wall_s"] = time.perf_counter() - t_start
+                if computed:
+                    meta["rollout_steps_per_s"] = steps / meta["wall_s"]
+                files.write_json(meta_path, meta)  # last: marks a finished run
+            except BaseException:
+                # no partial results: what this stage wrote goes (the chunks stay, for --resume)
+                for name in names:
+                    p = os.path.join(out_dir, name)
+                    if name != "chunks" and os.path.isfile(p):
+                        os.remove(p)
+                raise
+            folder.finish(names)
+        except (ValueError, OSError) as e:
+            err = e
+    dist.settle(err)
     return SweepResult(spec, arrays, meta, figures)
 
 
@@ -519,8 +574,9 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
 
 # ---------------------------------------------------------------- the command
 
-def _resume_hint(spec, out, devices, chunk, sensitivity, hardware) -> str:
-    """What an interrupted sweep kept, and the exact command that finishes it."""
+def _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32=False, launch=()) -> str:
+    """What an interrupted sweep kept, and the exact command that finishes it (for several
+    processes: this process's launch line with --resume; every process gets its own)."""
     import shlex
     folder = os.path.join(out, "chunks")
     kept = len([f for f in os.listdir(folder) if f.startswith("chunk_") and f.endswith(".npz")]) \
@@ -530,49 +586,77 @@ def _resume_hint(spec, out, devices, chunk, sensitivity, hardware) -> str:
         cmd += ["--devices", str(devices)]
     if chunk is not None:
         cmd += ["--chunk", str(chunk)]
+    if x32:
+        cmd += ["--x32"]
     if sensitivity:
         cmd += ["--sensitivity"]
     for k, v in hardware.items():
         if v is not None:
             cmd += ["--" + k.replace("_", "-"), str(v)]
+    cmd += list(launch)
     return f"{kept} finished chunk{'s' if kept != 1 else ''} kept in {folder}; resume with: {shlex.join(cmd)}"
 
 
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
         no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None,
-        overwrite=False):
+        overwrite=False, distributed=False, coordinator=None, num_processes=None, process_id=None,
+        init_timeout=None):
     """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]
-    [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]``.
+    [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]
+    [--distributed [--coordinator HOST:PORT --num-processes N --process-id I] [--init-timeout S]]``.
 
     x32 is applied by cli.py before JAX starts (accepted here so that every flag can be passed).
     The hardware flags override the spec's [sweep] keys of the same names (None: not given).
     overwrite: replace another run's outputs in out (only the files ukjax writes).
+    distributed: one of several processes running this same command (app/distributed.py);
+    devices then counts the devices of each process.
     Returns None (exit 0); user errors raise ValueError or OSError with a one-line message,
-    before any warning and any compute.
+    before any warning and any compute (on every process alike). SIGTERM stops the sweep like
+    Ctrl-C (finished chunks kept, the resume command printed; exit 143).
     """
+    from . import distributed as dist
+
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
+    dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+
+    def hint():
+        return _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32, launch)
+
     try:
-        parsed = load_spec(spec, hardware=hardware, budget=sweep_budget(out, sensitivity, 4 if x32 else 8))
-        if chunk is not None:
-            core.even_chunk(1, chunk, 1, 1)  # validate before anything is created
-        if devices is not None:
-            from .. import batch
-            batch.device_mesh(devices)
-    except ValueError as err:
-        raise ValueError(_flag_words(str(err))) from None
-    try:
-        res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
-                       progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
-                       warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
-    except KeyboardInterrupt:
-        raise KeyboardInterrupt(_resume_hint(spec, out, devices, chunk, sensitivity, hardware)) from None
+        with dist.on_sigterm(distributed):
+            if distributed:
+                dist.initialize(CMD, coordinator, num_processes, process_id, init_timeout=init_timeout)
+            writer = dist.process_index() == 0
+            err = parsed = None
+            try:
+                parsed = load_spec(spec, hardware=hardware,
+                                   budget=sweep_budget(out, sensitivity, 4 if x32 else 8) if writer else None)
+                if chunk is not None:
+                    core.even_chunk(1, chunk, 1, 1)  # validate before anything is created
+                if devices is not None:
+                    from .. import batch
+                    batch.device_mesh(devices)
+            except ValueError as e:
+                err = ValueError(_flag_words(str(e)))
+            dist.settle(err)
+            res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
+                           progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
+                           warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated)
+        raise type(err)(hint()) from None
+    except dist.PeerLost as err:
+        dist.abandon(f"ukjax {CMD}: error: {err}; {hint()}")
+    if not writer:
+        return None
     m = res.meta
     rate_s = _rate(m["rollout_steps_per_s"])
     chat = f", {m['n_chattering']} chattering" if m.get("n_chattering") else ""
+    procs = f" on {m['processes']} processes" if m["processes"] > 1 else ""
     print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged{chat}) "
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
-          f"({m['n_devices']} {m['platform']} devices x chunk {m['chunk']}, {m['dtype']}); wrote {out}")
+          f"({m['n_devices']} {m['platform']} devices{procs} x chunk {m['chunk']}, {m['dtype']}); wrote {out}")
     return None
 
 
