@@ -160,3 +160,34 @@ def test_reproduce_short(tmp_path, capsys):
     for f in ("table2.md", "report.md", "fig02.png", "fig05.png", "fig07.png", "fig10.png", "fig13.png"):
         assert (out / f).exists(), f
     assert "ARC (paper)" in (out / "table2.md").read_text()
+
+
+def test_cache_dir_follows_the_environment(tmp_path):
+    from ukjax.cli import cache_dir
+    home = os.path.join(os.path.expanduser("~"), ".cache", "ukjax", "xla")
+    assert cache_dir({}) == home
+    assert cache_dir({"XDG_CACHE_HOME": "/x"}) == os.path.join("/x", "ukjax", "xla")
+    assert cache_dir({"UKJAX_CACHE_DIR": str(tmp_path)}) == str(tmp_path)
+    for off in ("", "off", "0", "None"):
+        assert cache_dir({"UKJAX_CACHE_DIR": off}) is None
+    assert cache_dir({"JAX_COMPILATION_CACHE_DIR": "/j", "UKJAX_CACHE_DIR": str(tmp_path)}) is None  # JAX's own
+
+
+def test_compilation_cache_is_filled_and_changes_no_number(tmp_path):
+    """A second identical run loads its programs from the cache (the first compiled them, as a
+    run without a cache does); every metric is bit-identical between the two."""
+    cache = tmp_path / "cache"
+    args = ["simulate", "--T", "0.5", "--set", "t_s=0.25", "--record-every", "100"]
+    runs = {}
+    for name in ("cold", "warm"):
+        env = dict(os.environ, UKJAX_CACHE_DIR=str(cache))
+        env.pop("XLA_FLAGS", None)
+        r = subprocess.run([sys.executable, "-m", "ukjax.cli"] + args + ["--out", str(tmp_path / name)],
+                           capture_output=True, text=True, env=env, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        runs[name] = json.loads((tmp_path / name / "metrics.json").read_text())
+        if name == "cold":
+            entries = sorted(p.name for p in cache.iterdir())
+            assert entries, "the first run left nothing in the cache"
+    assert sorted(p.name for p in cache.iterdir()) == entries  # the warm run compiled nothing new
+    assert runs["cold"] == runs["warm"]
