@@ -96,6 +96,30 @@ def test_numba_peer_flags_divergence_like_ukjax():
     _assert_agree({k: np.asarray(v)[:1] for k, v in got.items()}, {k: v[:1] for k, v in ref.items()}, 1e-6)
 
 
+def test_c_roofline_matches_ukjax(corners):
+    """The C roofline kernel (gcc -O3 -march=native -ffast-math, OpenMP) gives ukjax's metrics;
+    skipped where no C compiler is present (the bench then skips it with a note)."""
+    from ukjax.bench import cpeer
+    if not cpeer.available():
+        pytest.skip("no C compiler")
+    params, ref = corners
+    _assert_agree(cpeer.c_rollouts(params, B, T), ref, 1e-6)
+
+
+def test_c_roofline_flags_divergence_like_ukjax():
+    """-ffast-math may drop isfinite: the kernel tests the exponent bits, and freezes the rollout."""
+    from ukjax.bench import cpeer
+    if not cpeer.available():
+        pytest.skip("no C compiler")
+    params = _params({"k_c": np.array([8.0, 1e5, 8.0]), "eps": np.array([1e-3, 1e-3, 2e-3])})
+    ref = _ukjax(params, 3, T=0.5)
+    got = cpeer.c_rollouts(params, 3, 0.5)
+    np.testing.assert_array_equal(got["diverged"], [False, True, False])
+    assert all(np.isfinite(got[k]).all() for k in FLOAT_METRICS)
+    keep = np.array([0, 2])
+    _assert_agree({k: np.asarray(v)[keep] for k, v in got.items()}, {k: v[keep] for k, v in ref.items()}, 1e-6)
+
+
 def test_scipy_peer_matches_ukjax():
     """solve_ivp (LSODA, rtol 1e-10) on the reference model against RK4 at dt 1 ms."""
     pytest.importorskip("scipy")

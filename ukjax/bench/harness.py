@@ -38,6 +38,10 @@ from ..app import files
 CHECK_TOL = 1e-6     # fixed-step peers against ukjax float64, relative
 SCIPY_TOL = 1e-5     # solve_ivp (LSODA, rtol 1e-10) against fixed-step RK4 at dt 1 ms, relative
 X32_TOL = 1e-2       # float32 against float64 (issue 3: metrics within 1%)
+C_TOL = 1e-6         # the C roofline (-ffast-math: reassociated sums, libmvec sin/cos) against ukjax float64
+#: the hand-written C kernel (cpeer.py): the ceiling of issue 12, not a peer to beat
+C_NAME = "c-roofline"
+C_TARGET = 0.8       # issue 12: ukjax >= 0.8x the C roofline at B >= 1024
 METRICS = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max", "U_A_rms", "U_B_rms", "U_C_rms",
            "alpha_max", "objective")
 SWEEP_AXES = ("k_a", "k_b", "k_c", "eps")
@@ -244,8 +248,9 @@ def _log(msg: str):
     print(f"bench: {msg}", file=sys.stderr, flush=True)
 
 
-def implementations(ndev: int, have_numba: bool, quick: bool = False) -> dict:
-    """name -> runner spec, in the order they take turns (quick: no float32 on one device)."""
+def implementations(ndev: int, have_numba: bool, quick: bool = False, have_c: bool = False) -> dict:
+    """name -> runner spec, in the order they take turns (quick: no float32 on one device;
+    have_c: the C roofline, when a C compiler is present)."""
     impls = {"ukjax-f64-1dev": {"impl": "ukjax", "x64": True, "devices": 1}}
     if ndev > 1:
         impls[f"ukjax-f64-{ndev}dev"] = {"impl": "ukjax", "x64": True, "devices": ndev}
@@ -255,6 +260,8 @@ def implementations(ndev: int, have_numba: bool, quick: bool = False) -> dict:
         impls[f"ukjax-f32-{ndev}dev"] = {"impl": "ukjax", "x64": False, "devices": ndev}
     if have_numba:
         impls["numba-prange"] = {"impl": "numba"}
+    if have_c:
+        impls[C_NAME] = {"impl": "c"}
     impls["numpy-vec"] = {"impl": "numpy"}
     impls["scipy-lsoda"] = {"impl": "scipy"}
     return impls
@@ -278,7 +285,8 @@ def check_agreement(workers: dict, plan: dict, base: dict) -> dict:
             continue
         n = plan["check_scipy"] if name.startswith("scipy") else None
         rel = compare_metrics(a["metrics"], ref["metrics"], n)
-        tol = X32_TOL if "f32" in name else SCIPY_TOL if name.startswith("scipy") else CHECK_TOL
+        tol = (X32_TOL if "f32" in name else SCIPY_TOL if name.startswith("scipy")
+               else C_TOL if name == C_NAME else CHECK_TOL)
         worst = max(v for k, v in rel.items() if k != "diverged_mismatch")
         out["impls"][name] = {"ok": worst <= tol and rel["diverged_mismatch"] == 0, "tol": tol,
                               "worst_rel": worst, "rel": rel, "rollouts": n or plan["check_B"]}
@@ -354,7 +362,7 @@ def batch_scaling(workers: dict, plan: dict, base: dict) -> dict:
 
 def horizon_scaling(workers: dict, plan: dict, base: dict, ndev: int) -> dict:
     B = plan["horizon_B"]
-    keep = [f"ukjax-f64-{ndev}dev" if ndev > 1 else "ukjax-f64-1dev", "numba-prange", "numpy-vec"]
+    keep = [f"ukjax-f64-{ndev}dev" if ndev > 1 else "ukjax-f64-1dev", "numba-prange", C_NAME, "numpy-vec"]
     ws = {k: workers[k] for k in keep if k in workers}
     Ts = list(plan["horizons"])
     jobs = [{"op": "throughput", "B": B, "T": T, "base": base, "repeats": 20, "min_time": plan["min_time"]} for T in Ts]
@@ -475,7 +483,7 @@ def evaluate_targets(res: dict, ndev: int) -> list:
     bs = res["batch_scaling"]
     uk = _best_ukjax(bs["impls"], ndev)
     ur = bs["impls"][uk]["steps_per_s"]
-    peers = [k for k in bs["impls"] if not k.startswith("ukjax")]
+    peers = [k for k in bs["impls"] if not k.startswith("ukjax") and k != C_NAME]
     worst = None
     for i, B in enumerate(bs["sizes"]):
         if B < 1024:
@@ -489,6 +497,14 @@ def evaluate_targets(res: dict, ndev: int) -> list:
     if worst:
         out.append({"target": f"{uk} ahead of every peer at every batch size >= 1024",
                     "value": f"lowest ratio {worst[0]:.2f}x (vs {worst[2]} at B={worst[1]})", "met": worst[0] > 1.0})
+    cr = bs["impls"].get(C_NAME, {}).get("steps_per_s")
+    if cr:
+        rs = [(u / c, B) for u, c, B in zip(ur, cr, bs["sizes"]) if u and c and B >= 1024]
+        if rs:
+            lo = min(rs)
+            out.append({"target": f"{uk} >= {C_TARGET}x the C roofline (structure of arrays, OpenMP, "
+                                  "-O3 -march=native -ffast-math) at every B >= 1024",
+                        "value": f"{lo[0]:.2f}x at B={lo[1]} (best {max(rs)[0]:.2f}x)", "met": lo[0] >= C_TARGET})
     sp = res.get("sweep_process", {}).get("impls", {})
     if sp.get("ukjax", {}).get("wall_s") and sp.get("numba", {}).get("wall_s"):
         r = sp["numba"]["wall_s"] / sp["ukjax"]["wall_s"]
@@ -804,11 +820,17 @@ def run_bench(out: str, quick: bool = False, command: str = "ukjax bench --out D
     t_start = time.perf_counter()
     ndev = host_devices()
     have_numba = True  # require_extra
+    from . import cpeer
+    have_c = cpeer.available()
     base = {k: float(v) for k, v in default_params("circle")._asdict().items()}
     res = {"quick": quick, "command": command, "plan": plan,
            "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
            "machine": machine_info(), "notes": []}
-    workers = {name: Worker(name, spec) for name, spec in implementations(ndev, have_numba, quick).items()}
+    if have_c:
+        res["machine"]["c_compiler"] = cpeer.compiler_version()
+    else:
+        res["notes"].append(f"{C_NAME} skipped: no C compiler (gcc or cc) on this machine.")
+    workers = {name: Worker(name, spec) for name, spec in implementations(ndev, have_numba, quick, have_c).items()}
     try:
         for w in workers.values():
             w.wait_ready()

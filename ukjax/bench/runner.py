@@ -3,7 +3,8 @@
     python -m ukjax.bench.runner serve IMPL_JSON      # read job lines on stdin, answer on stdout
     python -m ukjax.bench.runner once IMPL_JSON JOB_JSON
 
-IMPL_JSON: {"impl": "ukjax" | "numpy" | "numba" | "scipy", "x64": bool, "devices": int}.
+IMPL_JSON: {"impl": "ukjax" | "numpy" | "numba" | "c" | "scipy", "x64": bool, "devices": int}
+("c": the C roofline kernel, ukjax/bench/cpeer.py).
 The host device count (XLA_FLAGS) and float64 (JAX_ENABLE_X64) are process-wide and fixed when
 JAX starts, which is why every ukjax configuration runs in its own process; the driver
 (harness.py) puts both in the worker's environment. Answers are single lines starting with
@@ -248,15 +249,24 @@ class PeerImpl:
             return p.numpy_rollouts(params, B, T, dt)
         if self.impl == "numba":
             return p.numba_rollouts(params, B, T, dt)
+        if self.impl == "c":
+            from ukjax.bench import cpeer
+            return cpeer.c_rollouts(params, B, T, dt)
         out = [p.scipy_rollout({k: (v[i] if hasattr(v, "__len__") else v) for k, v in params.items()}, T, dt)
                for i in range(B)]
         return {k: [o[k] for o in out] for k in out[0]}
 
     def _compile(self):
-        """numba: JIT on the first call (timed here, separately from the runs)."""
-        if self.impl != "numba" or self.compiled:
+        """numba: JIT on the first call; c: the gcc build (timed here, separately from the runs)."""
+        if self.impl not in ("numba", "c") or self.compiled:
             return 0.0
         t0 = time.perf_counter()
+        if self.impl == "c":
+            from ukjax.bench import cpeer
+            cpeer.build()
+            self.compiled = True
+            self.jit_s = time.perf_counter() - t0
+            return self.jit_s
         self.peers.numba_kernel()
         import numpy as np
         P = self.peers.param_matrix(dict({k: 1.0 for k in self.peers.COLUMNS}, eps=1e-3), 1)
@@ -297,7 +307,7 @@ class PeerImpl:
 def make_impl(spec: dict):
     if spec["impl"] == "ukjax":
         return UkjaxImpl(spec.get("x64", True), int(spec.get("devices", 1)))
-    if spec["impl"] in ("numpy", "numba", "scipy"):
+    if spec["impl"] in ("numpy", "numba", "c", "scipy"):
         return PeerImpl(spec["impl"])
     raise ValueError(f"unknown implementation {spec['impl']!r}")
 
