@@ -125,13 +125,22 @@ class Batch(NamedTuple):
     outputs: dict
 
 
+#: Rollouts each device computes at least per call. With one rollout per device XLA compiles the
+#: batch differently (the unit batch dimension is dropped) and a few metrics come out 1 ulp off
+#: those of any larger batch (measured: 9 metrics of 40 circle rollouts at T = 2 s, chunk 1 vs 2
+#: and 20). A chunk of one per device therefore runs as two (the second a copy, dropped), so a
+#: rollout's bits never depend on the chunk size or the number of devices and processes.
+MIN_DEVICE_ROWS = 2
+
+
 class Runner(NamedTuple):
     """A compiled chunk function and what it was built for (see ``make_runner``)."""
-    fn: Callable           # jitted (values, base) -> dict, shapes fixed to ``rows``
+    fn: Callable           # jitted (values, base) -> dict, shapes fixed to ``device_rows`` per device
     mesh: Mesh
     rows: int              # rollouts per call (all devices together)
     swept: tuple
     dtype: np.dtype
+    device_rows: int = 0   # rows each device computes (max(rows / devices, MIN_DEVICE_ROWS))
 
 
 def make_runner(cfg: Config, swept: Sequence[str], chunk: Optional[int] = None,
@@ -156,11 +165,27 @@ def make_runner(cfg: Config, swept: Sequence[str], chunk: Optional[int] = None,
 @functools.lru_cache(maxsize=32)
 def _runner(cfg, swept, chunk, mesh, wrt, dtype):
     rows = chunk * mesh.size
+    device_rows = max(chunk, MIN_DEVICE_ROWS)
     fn = jax.jit(batched_fn(cfg, swept, wrt),
                  in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec()),
                                NamedSharding(mesh, PartitionSpec("batch"))),
                  out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
-    return Runner(fn, mesh, rows, swept, np.dtype(dtype))
+    return Runner(fn, mesh, rows, swept, np.dtype(dtype), device_rows)
+
+
+def _layout(runner: Runner) -> tuple:
+    """(src, pos): the computed row at position k is the chunk's row src[k]; the chunk's row r
+    comes back at position pos[r]. The identity unless a device computes more rows than its
+    share (MIN_DEVICE_ROWS): then each device's extra rows copy its last one."""
+    per = runner.rows // runner.mesh.size
+    cp = max(per, runner.device_rows)
+    if cp == per:
+        ident = np.arange(runner.rows)
+        return ident, ident
+    d, k = np.divmod(np.arange(runner.mesh.size * cp), cp)
+    src = d * per + np.minimum(k, per - 1)
+    r = np.arange(runner.rows)
+    return src, (r // per) * cp + r % per
 
 
 def _to_device(runner: Runner, values: np.ndarray):
@@ -179,11 +204,13 @@ def _to_host(x) -> np.ndarray:
 
 def local_rows(runner: Runner, n: int) -> int:
     """How many of a chunk's first ``n`` rows (the rest is padding) this process's devices run."""
+    src, pos = _layout(runner)
+    real = pos[:n]
     sharding = NamedSharding(runner.mesh, PartitionSpec("batch"))
     count = 0
-    for index in sharding.addressable_devices_indices_map((runner.rows,)).values():
-        a, b, _ = index[0].indices(runner.rows)
-        count += max(0, min(b, n) - a)
+    for index in sharding.addressable_devices_indices_map((len(src),)).values():
+        a, b, _ = index[0].indices(len(src))
+        count += int(np.count_nonzero((real >= a) & (real < b)))
     return count
 
 
@@ -205,8 +232,9 @@ def run_chunk(runner: Runner, values: np.ndarray, base: Params, start: int = 0) 
         values = np.concatenate([values, np.repeat(values[-1:], runner.rows - n, axis=0)])
     base = Params(*(np.asarray(v, dtype=runner.dtype) for v in base))
     index = (start + np.arange(runner.rows)).astype(np.int32)
-    out = runner.fn(_to_device(runner, values), base, _to_device(runner, index))
-    return {k: _to_host(v)[:n] for k, v in out.items()}
+    src, pos = _layout(runner)
+    out = runner.fn(_to_device(runner, values[src]), base, _to_device(runner, index[src]))
+    return {k: _to_host(v)[pos[:n]] for k, v in out.items()}
 
 
 def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray], n: int,

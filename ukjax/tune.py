@@ -120,7 +120,12 @@ def _as_arrays(p: Params) -> Params:
 
 
 def _batch_mesh(n: int):
-    """A 1-D 'batch' Mesh over all devices when a batch of n divides evenly over them, else None."""
+    """A 1-D 'batch' Mesh over all devices when a batch of n divides evenly over them, else None.
+
+    On several processes (jax.distributed) ``jax.devices()`` lists the devices of every process,
+    so the mesh spans them all: the plants are split over the processes, and the reductions of
+    the loss (its mean over the plants, hence the gradient) run across them inside the jit.
+    """
     devs = jax.devices()
     if len(devs) < 2 or n % len(devs):
         return None
@@ -128,14 +133,58 @@ def _batch_mesh(n: int):
     return Mesh(np.array(devs), ("batch",))
 
 
+def _put(v, sharding):
+    """v (the same value in every process) as a global array of ``sharding``: each process feeds
+    only its own shards (jax.make_array_from_callback), so it works across processes."""
+    if sharding.is_fully_addressable:
+        return jax.device_put(v, sharding)
+    host = np.asarray(v)
+    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+
+def _gather(x) -> np.ndarray:
+    """The whole of a (possibly sharded across processes) result, on every process."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        if x.is_fully_replicated:
+            return np.asarray(x.addressable_data(0))
+        from jax.experimental import multihost_utils
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
+
+
 def _shard_batch(plants: Params) -> Params:
-    """Spread a plant batch over all devices when it divides evenly (else leave it on one)."""
+    """Spread a plant batch over all devices (of every process) when it divides evenly (else
+    leave it on one device of each process, every process running the whole batch)."""
     mesh = _batch_mesh(plants.dm.shape[0])
     if mesh is None:
         return plants
     from jax.sharding import NamedSharding, PartitionSpec
     row, rep = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
-    return Params(*(jax.device_put(v, row if f in SAMPLED else rep) for f, v in zip(PARAM_NAMES, plants)))
+    return Params(*(_put(v, row if f in SAMPLED else rep) for f, v in zip(PARAM_NAMES, plants)))
+
+
+def _replicated_step(step_fn: Callable, mesh) -> Callable:
+    """The train step with its gains and optimiser state replicated over ``mesh`` at every call.
+
+    The step's outputs come back replicated over the mesh; feeding the first call the same
+    placement keeps one compiled program for every step (else the first call, with arrays on one
+    device, compiles a second one). Across processes the replicated inputs are global arrays
+    built from each process's (identical) values; the outputs are returned as NumPy, except the
+    optimiser state, which goes back in as it is.
+    """
+    from jax.sharding import NamedSharding, PartitionSpec
+    rep = NamedSharding(mesh, PartitionSpec())
+
+    def put(x):
+        if isinstance(x, jax.Array) and x.sharding == rep:
+            return x
+        return _put(_gather(x), rep)
+
+    def step(u, opt_state, data):
+        u_new, state, loss, g, aux, finite = step_fn(put(u), jax.tree.map(put, opt_state), data)
+        return (_gather(u_new), state, _gather(loss), _gather(g), _gather(aux), _gather(finite))
+
+    return step
 
 
 def reduce_batch(J, flavour: str, keep=None):
@@ -377,7 +426,11 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     loss = objective_fn(cfg, names, batched, flavour, weights)
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
     n = int(plants.dm.shape[0]) if batched else 1
-    return optimise(make_train_step(loss, make_optimizer(lr), mode), theta0, data, steps, lr, progress, n)
+    step = make_train_step(loss, make_optimizer(lr), mode)
+    mesh = _batch_mesh(n) if batched else None
+    if mesh is not None:
+        step = _replicated_step(step, mesh)
+    return optimise(step, theta0, data, steps, lr, progress, n)
 
 
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
@@ -396,7 +449,7 @@ def evaluate_batch(cfg: Config, plants: Params) -> dict:
     """Mean metrics and objective over a plant batch (one jitted vmap); 'diverged' becomes the
     fraction diverged."""
     fn = _eval_fn(cfg)
-    m = jax.device_get(fn(_shard_batch(_as_arrays(plants))))
+    m = {k: _gather(v) for k, v in fn(_shard_batch(_as_arrays(plants))).items()}
     return {k: float(np.mean(np.asarray(v, float))) for k, v in m.items()}
 
 

@@ -104,9 +104,9 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
 class _Bar:
     """A tqdm bar on stderr, only when stderr is a terminal (and tqdm is installed)."""
 
-    def __init__(self, total: int):
+    def __init__(self, total: int, enabled: bool = True):
         self.bar = None
-        if sys.stderr.isatty():
+        if enabled and sys.stderr.isatty():
             try:
                 from tqdm import tqdm
             except ImportError:  # pragma: no cover
@@ -135,7 +135,76 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
     Returns None, or 1 when tuning stopped before any usable step (nothing was tuned).
     Raises ValueError/OSError (one line) for bad input, before anything is written.
+
+    devices: CPU host devices per process (set by cli.py before JAX starts; checked here).
+    distributed: one of several processes running this same command (app/distributed.py): the
+    --robust plants are split over the devices of every process and the loss (so the gradient)
+    is reduced across them; process 0 alone holds the folder and writes; a refusal of any
+    process stops every process with the same line. SIGTERM stops the run (nothing written, 143).
     """
+    import contextlib
+
+    from . import distributed as dist
+
+    dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    with dist.on_sigterm(distributed), contextlib.ExitStack() as stack:
+        if distributed:
+            dist.initialize(CMD, coordinator, num_processes, process_id, init_timeout=init_timeout)
+        writer = dist.process_index() == 0
+        err = folder = job = None
+        try:
+            job = _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad,
+                          seed, control_period, delay, saturation, anti_windup, devices, distributed, writer)
+            if writer:
+                folder = stack.enter_context(files.locked_output(out, CMD, job["fp"], overwrite=overwrite))
+        except (ValueError, OSError) as e:
+            err = e
+        dist.settle(err)  # every process goes on, or every process stops with the same line
+        cfg, base, names, ctrl = job["cfg"], job["base"], job["names"], job["ctrl"]
+        for msg in job["warnings"] if writer else ():
+            messages.warn(CMD, msg)
+        bar = _Bar(steps + 1, writer)
+
+        def progress(k, loss):
+            bar(k, loss)
+            if dist.preempted(k):  # SIGTERM in any process: every process stops at this step
+                raise dist.Terminated("nothing written")
+
+        try:
+            rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=progress)
+        except (ValueError, RuntimeError) as e:
+            if not distributed or isinstance(e, dist.PeerLost):
+                raise
+            dist.abandon(f"ukjax {CMD}: error: lost contact with another process ({dist._one_line(e)}); "
+                         "nothing written")
+        finally:
+            bar.close()
+        res = rep.result
+        finite_steps = int(np.sum(~np.asarray(res.history.skipped, bool)[1:]))
+        tried = len(res.history.step) > 1  # --steps 0 only evaluates the start: that is not a failure
+        if res.best_step == 0 and (res.stop_reason or (tried and not finite_steps)):  # nothing usable came out
+            why = res.stop_reason or f"no step after the start was usable ({len(res.history.step) - 1} skipped)"
+            print(f"ukjax {CMD}: {why}; the start J = {rep.before.nominal['objective']:.5g} "
+                  "was not improved and no gains were written", file=sys.stderr)
+            return 1
+        err = None
+        if writer:
+            try:
+                with folder.staging() as stage:
+                    _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed,
+                                   job["processes"])
+                    folder.commit(stage)
+            except (ValueError, OSError) as e:
+                err = e
+        dist.settle(err)
+    return None
+
+
+def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad, seed,
+            control_period, delay, saturation, anti_windup, devices, distributed, writer) -> dict:
+    """Every check of the flags before anything is written (ValueError / OSError, one line); the
+    folder's checks and the memory budget on the writing process only."""
+    import jax
     try:
         core.check_settings(steps, lr, robust, worst, grad)
     except core.SettingError as err:
@@ -151,44 +220,42 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
     cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, remat_every=core.REMAT_EVERY, **hw)
     check_run(cfg, base)
     core.check_start(base, names)
-    files.check_writable(out)
+    local = jax.local_devices()
+    if devices is not None and not (1 <= devices <= len(local) and (devices == len(local) or local[0].platform == "cpu")):
+        raise ValueError(f"--devices must be between 1 and {len(local)} (the devices of this process), got {devices}")
+    n_dev = jax.device_count()
+    if distributed and robust is None:
+        raise ValueError("--distributed needs --robust N: the nominal plant alone is one rollout, nothing to split")
+    if distributed and robust % n_dev:
+        raise ValueError(f"--distributed: --robust {robust} must be a multiple of the {n_dev} devices of all "
+                         "processes, so that every device holds as many plants")
     from . import budget
     from .report import _fingerprint, config_dict
-    n_plants = (robust or 0) + core.N_HELD_OUT
-    # a checkpointed reverse pass keeps about (steps / REMAT_EVERY + REMAT_EVERY) states per plant,
-    # plus the record of the nominal evaluation (as simulate)
-    per_plant = (cfg.n_steps / core.REMAT_EVERY + core.REMAT_EVERY) * 64 * 8 * 4
-    budget.check(f"tune --robust {robust}" if robust else "tune", memory=n_plants * per_plant
-                 + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY), hint="fewer --robust plants or a shorter --T")
+    if writer:
+        files.check_writable(out)
+        n_plants = (robust or 0) + core.N_HELD_OUT
+        # a checkpointed reverse pass keeps about (steps / REMAT_EVERY + REMAT_EVERY) states per plant,
+        # plus the record of the nominal evaluation (as simulate)
+        per_plant = (cfg.n_steps / core.REMAT_EVERY + core.REMAT_EVERY) * 64 * 8 * 4
+        budget.check(f"tune --robust {robust}" if robust else "tune", memory=n_plants * per_plant
+                     + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY), hint="fewer --robust plants or a shorter --T")
     budget.check_steps(cfg.n_steps, "tune")
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
                        "robust": robust, "worst": worst, "grad": grad, "seed": seed})
-    with files.locked_output(out, CMD, fp, overwrite=overwrite) as folder:
-        for msg in warnings:
-            messages.warn(CMD, msg)
-        bar = _Bar(steps + 1)
-        try:
-            rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=bar)
-        finally:
-            bar.close()
-        res = rep.result
-        finite_steps = int(np.sum(~np.asarray(res.history.skipped, bool)[1:]))
-        tried = len(res.history.step) > 1  # --steps 0 only evaluates the start: that is not a failure
-        if res.best_step == 0 and (res.stop_reason or (tried and not finite_steps)):  # nothing usable came out
-            why = res.stop_reason or f"no step after the start was usable ({len(res.history.step) - 1} skipped)"
-            print(f"ukjax {CMD}: {why}; the start J = {rep.before.nominal['objective']:.5g} "
-                  "was not improved and no gains were written", file=sys.stderr)
-            return 1
-        with folder.staging() as stage:
-            _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed)
-            folder.commit(stage)
-    return None
+    split = robust is not None and n_dev > 1 and robust % n_dev == 0
+    processes = {"processes": jax.process_count(), "devices": n_dev,
+                 "plants_per_process": ([robust * jax.local_device_count() // n_dev] * jax.process_count()
+                                        if split else [robust] * jax.process_count())}
+    return {"cfg": cfg, "base": base, "names": names, "ctrl": ctrl, "warnings": warnings, "fp": fp,
+            "processes": processes}
 
 
-def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed):
+def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed, processes=None):
     """Write the outputs into the staging folder; print the summary line and warnings."""
     res = rep.result
     run_info = run_dict(rep, cfg, x32, steps, lr, worst, seed)
+    if processes is not None:  # how the training plants were split (several processes: the evidence)
+        run_info["processes"] = processes
     path = lambda name: os.path.join(stage, name)  # noqa: E731
     files.write_text(path("history.csv"), history_csv(res.history, names))
     what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
