@@ -123,7 +123,7 @@ def test_two_processes_match_one_sweep_and_robust_tune(tmp_path):
     res = _wait(procs)
     for rc, out, err in res:
         assert rc == 0, err
-    assert "12 rollouts" in res[0][1] and "on 2 processes" in res[0][1]
+    assert "12 rollouts" in res[0][1] and "on 2 processes" in res[0][1] and len(res[0][1].splitlines()) == 1
     assert res[1][1] == "" and _error_lines(res[1][2], "sweep") == []  # one voice, and no gloo chatter on stdout
     meta = json.load(open(os.path.join(two, "meta.json")))
     # the work was split, not repeated: 3 chunks of 4 rows, 2 rows on each process's device

@@ -254,9 +254,9 @@ def share(payload, err: BaseException | None = None):
 
 def preempted(step: int) -> bool:
     """True on every process at the same ``step`` once any process got SIGTERM (JAX's preemption
-    service catches it when initialised); False in a single process (a SIGTERM handler there
-    raises Terminated directly, see ``on_sigterm``). Call it with 0, 1, 2, ... in every process."""
-    if process_count() == 1:
+    service catches it once ``initialize`` ran); False without ``initialize`` (a SIGTERM handler
+    then raises Terminated directly, see ``on_sigterm``). Call it with 0, 1, 2, ... in every process."""
+    if _STATE["initialized"] is None:  # (--distributed with one process: the service owns SIGTERM too)
         return False
     from jax.experimental import multihost_utils
     try:
