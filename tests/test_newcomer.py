@@ -98,6 +98,20 @@ def test_progress_only_on_a_terminal(capsys):
     assert err[0].startswith("ukjax reproduce: [1/2] one (") and err[1].startswith("ukjax reproduce: [2/2] two")
 
 
+def test_tune_bar_only_on_a_terminal_and_not_with_no_progress(monkeypatch):
+    """tune's tqdm bar: on a terminal unless --no-progress (or not process 0), never on a pipe."""
+    import sys
+    from ukjax.app import tune as app_tune
+    from ukjax.cli import build_parser
+    monkeypatch.setattr(sys, "stderr", _Tty())
+    assert app_tune._Bar(3).bar is not None
+    assert app_tune._Bar(3, enabled=False).bar is None
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert app_tune._Bar(3).bar is None
+    args = build_parser().parse_args(["tune", "--out", "x", "--no-progress"])
+    assert args.no_progress is True
+
+
 @pytest.mark.slow
 def test_reproduce_prints_a_line_per_stage_on_a_terminal(tmp_path, capsys, monkeypatch):
     """Progress goes to stderr (stdout keeps the one result line); quiet with --no-progress."""

@@ -238,6 +238,8 @@ def build_parser():
                    help="folder for gains.json, history.csv, summary.json, run.json and figures (created)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
     _distributed(p)
     p.add_argument("--devices", type=int, default=None, metavar="N",
                    help="CPU host devices to shard the --robust plants over, per process (default: one per core)")

@@ -125,7 +125,7 @@ class _Bar:
 
 def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
         params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
-        control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False, devices=None,
+        control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False, no_progress=False, devices=None,
         distributed=False, coordinator=None, num_processes=None, process_id=None, init_timeout=None):
     """``ukjax tune``: check everything, tune, write the outputs into ``out``.
 
@@ -163,7 +163,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         cfg, base, names, ctrl = job["cfg"], job["base"], job["names"], job["ctrl"]
         for msg in job["warnings"] if writer else ():
             messages.warn(CMD, msg)
-        bar = _Bar(steps + 1, writer)
+        bar = _Bar(steps + 1, writer and not no_progress)
 
         def progress(k, loss):
             bar(k, loss)
