@@ -39,3 +39,37 @@ def test_float32_falls_back_to_jnp():
     s, c = sincos(x)
     assert s.dtype == jnp.float32
     np.testing.assert_allclose(s, np.sin(np.asarray(x)), rtol=1e-6, atol=1e-7)
+
+
+def test_computed_once_is_exact_and_keeps_gradients():
+    """loop.computed_once (the materialisation that XLA:CPU's fusion cannot undo) changes no
+    value, keeps NaN and inf where they are, and differentiates as the identity."""
+    from ukjax.loop import computed_once
+    x = jnp.array([-3.0, -0.0, 0.0, 1e-300, 2.5, 1e300, jnp.inf, jnp.nan])
+    s, c = jax.jit(lambda v: computed_once(sincos_fused(v), v))(x)
+    s0, c0 = jax.jit(sincos_fused)(x)
+    np.testing.assert_array_equal(np.asarray(s), np.asarray(s0))  # bitwise, NaN where they are
+    np.testing.assert_array_equal(np.asarray(c), np.asarray(c0))
+    y = jnp.array([-2.0, 0.5, 7.0])
+    g = jax.vmap(jax.grad(lambda v: computed_once((v * v,), v)[0]))(y)
+    np.testing.assert_array_equal(np.asarray(g), 2.0 * np.asarray(y))
+
+
+def test_few_swept_fields_give_the_per_rollout_numbers():
+    """sim.rollout spreads the batch over every field (an exact zero); with only k_a, k_b
+    batched the sampled, noisy and limited loops give what each rollout gives alone."""
+    from ukjax import default_params
+    from ukjax.params import PARAM_NAMES, Params
+    from ukjax.sim import Config, rollout
+    base = default_params("circle", t_s=0.1)._replace(U_max=22.0, noise_q=1e-4, noise_v=1e-3)
+    ka, kb = np.array([0.5, 2.0, 8.0]), np.array([0.01, 0.1, 1.0])
+    axes = Params(*(0 if f in ("k_a", "k_b") else None for f in PARAM_NAMES))
+    for cfg in (Config(T=0.2, dt=1e-3, control_period=2e-3, delay=1, sensor_noise=True, voltage_limit=True),
+                Config(T=0.2, dt=1e-3, voltage_limit=True)):
+        p = Params(*(jnp.asarray(v, jnp.float64) for v in base))._replace(k_a=jnp.asarray(ka), k_b=jnp.asarray(kb))
+        batched = jax.jit(jax.vmap(lambda q, i: rollout(cfg, q, i)[0], in_axes=(axes, 0)))(p, jnp.arange(3))
+        one = jax.jit(lambda q, i: rollout(cfg, q, i)[0])
+        for i in range(3):
+            m = one(base._replace(k_a=float(ka[i]), k_b=float(kb[i])), i)
+            for k, v in m.items():
+                np.testing.assert_allclose(np.asarray(batched[k])[i], np.asarray(v), rtol=1e-12, atol=0, err_msg=k)

@@ -51,6 +51,11 @@ def _axpy(a, x, y):
 
 def _is_bad(y, max_state):
     big = functools.reduce(jnp.maximum, [jnp.abs(a) for a in jax.tree.leaves(y)])
+    # computed once (a division by an exact 1 that XLA cannot fold: it does not duplicate a
+    # division into several consumers): otherwise XLA:CPU recomputed every new state leaf inside
+    # the freeze select of each leaf (sampled step: 3003 -> 2568 instructions, about 15% less
+    # CPU time). inf * 0 is NaN, so a non-finite big stays non-finite.
+    big = big / (big * 0.0 + 1.0)
     return ~(big <= max_state)  # also true for NaN
 
 

@@ -60,7 +60,8 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
         if saturation is None:
             force = robot.ideal_motor_force(p, tau)
         else:
-            sc = sincos_fused(y.q[2])  # the measured heading is the true one here: one sin/cos
+            # the measured heading is the true one here: one sin/cos, computed once
+            sc = computed_once(sincos_fused(y.q[2]), y.q[2])
             U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
             U = actuator.saturate(U_cmd, p.U_max, saturation)
             force = robot.motor_force(p, y.q[2], U, sc)
@@ -71,9 +72,26 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
         if not with_out:
             return dy, None
         if saturation is None:
-            U, U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1), None
+            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
+            U, U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc), None
         return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)
     return field
+
+
+def computed_once(values: tuple, like) -> tuple:
+    """``values`` (a tuple of arrays), materialised once instead of recomputed in each consumer.
+
+    XLA:CPU duplicates cheap elementwise producers (the sin/cos polynomials, the noise hash)
+    into every fused kernel that reads them, and lax.optimization_barrier does not stop it there
+    (it is expanded before fusion). A division is "expensive" to XLA, so it is never duplicated:
+    each value is divided by an exact 1 that XLA cannot fold (like * 0 + 1, with ``like`` finite
+    wherever the values are; elsewhere both are NaN already). x / 1 = x, so no number changes.
+    Measured on the batch runner (B = 1024, float64, one device, in-process A/B): the
+    continuous loop's grid-point voltages 12-19% faster, the limited loop 12%, the noisy
+    sampled loop 23%; the held-voltage plant's per-stage sin/cos 30% slower (not used there).
+    """
+    one = like * 0.0 + 1.0
+    return tuple(v / one for v in values)
 
 
 def _freeze(ctrl_dot, sat):
@@ -109,7 +127,7 @@ def normals(key, j, n: int, dtype):
         r = jnp.sqrt(-2.0 * jnp.log(u1))
         s, c = sincos_fused(2.0 * jnp.pi * u2)
         out += [r * c, r * s]
-    return out[:n]
+    return list(computed_once(tuple(out[:n]), u1))  # each draw once, not once per consumer
 
 
 def noisy(p, meas: control.Measurement, key, j) -> control.Measurement:

@@ -115,7 +115,7 @@ static inline int nonfinite_or_big(double v)
 void rollouts(const double *P, long B, long N, double h, double *out)
 {
     long nblk = (B + W - 1) / W;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(dynamic, 1)
     for (long ib = 0; ib < nblk; ib++) {
         Par p;
         double s0[7][W], ts[W], ks[W];
