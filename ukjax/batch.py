@@ -234,7 +234,24 @@ def run_chunk(runner: Runner, values: np.ndarray, base: Params, start: int = 0) 
     index = (start + np.arange(runner.rows)).astype(np.int32)
     src, pos = _layout(runner)
     out = runner.fn(_to_device(runner, values[src]), base, _to_device(runner, index[src]))
-    return {k: _to_host(v)[pos[:n]] for k, v in out.items()}
+    return {k: v[pos[:n]] for k, v in _outputs_to_host(out).items()}
+
+
+def _outputs_to_host(out: dict) -> dict:
+    """Every output of a chunk as NumPy, on every process. Across processes the outputs go as one
+    stacked array (one all-gather per chunk, not one per output: each costs about 4 ms over
+    gloo on localhost); the flags travel as 0.0 / 1.0 and come back exactly."""
+    if all(v.is_fully_addressable for v in out.values()):
+        return {k: np.asarray(v) for k, v in out.items()}
+    names = tuple(out)
+    host = _to_host(_stacker(names)(out))
+    return {k: host[i].astype(out[k].dtype) for i, k in enumerate(names)}
+
+
+@functools.lru_cache(maxsize=8)
+def _stacker(names: tuple) -> Callable:
+    dtype = jnp.result_type(float)
+    return jax.jit(lambda d: jnp.stack([d[k].astype(dtype) for k in names]))
 
 
 def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray], n: int,
