@@ -24,7 +24,9 @@ SIZES = (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)
 
 
 def horizon(B: int) -> float:
-    return 2.0 if B <= 4096 else 1.0 if B <= 16384 else 0.25
+    """Simulated seconds per pass: long for small B, so a call's fixed cost (a thread pool's
+    launch and join, the host round trip) is amortised over many steps, as in a real run."""
+    return 20.0 if B <= 16 else 5.0 if B <= 256 else 2.0 if B <= 4096 else 1.0 if B <= 16384 else 0.25
 
 
 def main(argv=None):
@@ -42,6 +44,7 @@ def main(argv=None):
         specs[f"ukjax-f64-{ndev}dev"] = {"impl": "ukjax", "x64": True, "devices": ndev}
     specs[f"ukjax-f32-{ndev}dev"] = {"impl": "ukjax", "x64": False, "devices": ndev}
     specs["numba"] = {"impl": "numba"}
+    specs["numba-serial"] = {"impl": "numba-serial"}  # the scalar kernel: one core, no thread pool
     notes = []
     if cpeer.available():
         specs["c-roofline"] = {"impl": "c"}
@@ -85,16 +88,17 @@ def main(argv=None):
     res["wall_s"] = time.perf_counter() - t_start
     R = res["rates"]
     uk = f"ukjax-f64-{ndev}dev" if ndev > 1 else "ukjax-f64-1dev"
-    head = ["B", "ukjax f64 1 dev", f"ukjax f64 {ndev} dev", "numba", "C roofline",
-            "best ukjax / numba", "best ukjax / C", f"f32/f64 ({ndev} dev)"]
+    head = ["B", "ukjax f64 1 dev", f"ukjax f64 {ndev} dev", "numba prange", "numba serial", "C roofline",
+            "best ukjax / best numba", "best ukjax / C", f"f32/f64 ({ndev} dev)"]
     rows = []
     for i, B in enumerate(sizes):
         best = max(x for x in (R["ukjax-f64-1dev"][i], R[uk][i]) if x)
         c = R.get("c-roofline", [None] * len(sizes))[i]
         f32 = R[f"ukjax-f32-{ndev}dev"][i]
+        nb = max(x for x in (R["numba"][i], R["numba-serial"][i]) if x)
         rows.append([str(B), harness._fmt_rate(R["ukjax-f64-1dev"][i]), harness._fmt_rate(R[uk][i]),
-                     harness._fmt_rate(R["numba"][i]), harness._fmt_rate(c),
-                     f"{best / R['numba'][i]:.2f}x", f"{best / c:.2f}x" if c else "-", f"{f32 / R[uk][i]:.2f}x"])
+                     harness._fmt_rate(R["numba"][i]), harness._fmt_rate(R["numba-serial"][i]), harness._fmt_rate(c),
+                     f"{best / nb:.2f}x", f"{best / c:.2f}x" if c else "-", f"{f32 / R[uk][i]:.2f}x"])
     res["table"] = {"header": head, "rows": rows}
     print(harness._md_table(head, rows))
     print(f"\nload average {res['loadavg_start'][0]:.2f} at start, {res['loadavg_end'][0]:.2f} at end; "

@@ -74,6 +74,7 @@ def test_numba_peer_matches_ukjax(corners):
     pytest.importorskip("numba")
     params, ref = corners
     _assert_agree(peers.numba_rollouts(params, B, T), ref, 1e-6)
+    _assert_agree(peers.numba_rollouts(params, B, T, parallel=False), ref, 1e-6)  # the scalar kernel
 
 
 def test_peers_flag_divergence_like_ukjax():

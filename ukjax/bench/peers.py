@@ -211,8 +211,7 @@ def _build_numba():
         mt = m + dm * st
         return (vx, vy, w, Fx / mt, Fy / mt, Ft / I, al_dot, UA, UB, UC, x - xd, y - yd)
 
-    @numba.njit(parallel=True, fastmath=False)
-    def kernel(P, N, h, out):
+    def kernel_py(P, N, h, out):
         B = P.shape[0]
         for i in numba.prange(B):
             m, dm, I, L, T1, T2 = P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5]
@@ -272,22 +271,28 @@ def _build_numba():
             out[i, 8] = 1.0 if div else 0.0
             out[i, 9] = ks
 
+    kernel = numba.njit(parallel=True, fastmath=False)(kernel_py)
     _NUMBA["kernel"] = kernel
+    # the same body without the thread pool: prange is range here (the scalar kernel, one core)
+    _NUMBA["serial"] = numba.njit(fastmath=False)(kernel_py)
     return kernel
 
 
-def numba_kernel():
-    """The compiled (on first call) numba kernel kernel(P (B, 25), N, h, out (B, 10))."""
-    return _NUMBA.get("kernel") or _build_numba()
+def numba_kernel(parallel: bool = True):
+    """The compiled (on first call) numba kernel kernel(P (B, 25), N, h, out (B, 10)); parallel=False:
+    the same loop on one core, without numba's thread pool (no per-call launch and join)."""
+    if "kernel" not in _NUMBA:
+        _build_numba()
+    return _NUMBA["kernel" if parallel else "serial"]
 
 
-def numba_rollouts(params: dict, B: int, T: float = 20.0, dt: float = 1e-3) -> dict:
+def numba_rollouts(params: dict, B: int, T: float = 20.0, dt: float = 1e-3, parallel: bool = True) -> dict:
     """B rollouts with the numba prange kernel (all cores). Returns {metric: (B,) array}."""
     N = n_steps(T, dt)
     h = T / N
     P = param_matrix(params, B)
     out = np.zeros((B, 10))
-    numba_kernel()(P, N, h, out)
+    numba_kernel(parallel)(P, N, h, out)
     ks = out[:, 9]
     return _finish(out[:, 0], out[:, 1], out[:, 2:5], out[:, 5], out[:, 6], out[:, 7],
                    out[:, 8] > 0, N * h, (N - ks) * h)

@@ -3,7 +3,7 @@
     python -m ukjax.bench.runner serve IMPL_JSON      # read job lines on stdin, answer on stdout
     python -m ukjax.bench.runner once IMPL_JSON JOB_JSON
 
-IMPL_JSON: {"impl": "ukjax" | "numpy" | "numba" | "c" | "scipy", "x64": bool, "devices": int}
+IMPL_JSON: {"impl": "ukjax" | "numpy" | "numba" | "numba-serial" | "c" | "scipy", "x64": bool, "devices": int}
 ("c": the C roofline kernel, ukjax/bench/cpeer.py).
 The host device count (XLA_FLAGS) and float64 (JAX_ENABLE_X64) are process-wide and fixed when
 JAX starts, which is why every ukjax configuration runs in its own process; the driver
@@ -247,8 +247,8 @@ class PeerImpl:
         p = self.peers
         if self.impl == "numpy":
             return p.numpy_rollouts(params, B, T, dt)
-        if self.impl == "numba":
-            return p.numba_rollouts(params, B, T, dt)
+        if self.impl in ("numba", "numba-serial"):
+            return p.numba_rollouts(params, B, T, dt, parallel=self.impl == "numba")
         if self.impl == "c":
             from ukjax.bench import cpeer
             return cpeer.c_rollouts(params, B, T, dt)
@@ -258,7 +258,7 @@ class PeerImpl:
 
     def _compile(self):
         """numba: JIT on the first call; c: the gcc build (timed here, separately from the runs)."""
-        if self.impl not in ("numba", "c") or self.compiled:
+        if self.impl not in ("numba", "numba-serial", "c") or self.compiled:
             return 0.0
         t0 = time.perf_counter()
         if self.impl == "c":
@@ -270,7 +270,7 @@ class PeerImpl:
         self.peers.numba_kernel()
         import numpy as np
         P = self.peers.param_matrix(dict({k: 1.0 for k in self.peers.COLUMNS}, eps=1e-3), 1)
-        self.peers.numba_kernel()(P, 1, 1e-3, np.zeros((1, 10)))
+        self.peers.numba_kernel(self.impl == "numba")(P, 1, 1e-3, np.zeros((1, 10)))
         self.compiled = True
         self.jit_s = time.perf_counter() - t0
         return self.jit_s
@@ -307,7 +307,7 @@ class PeerImpl:
 def make_impl(spec: dict):
     if spec["impl"] == "ukjax":
         return UkjaxImpl(spec.get("x64", True), int(spec.get("devices", 1)))
-    if spec["impl"] in ("numpy", "numba", "c", "scipy"):
+    if spec["impl"] in ("numpy", "numba", "numba-serial", "c", "scipy"):
         return PeerImpl(spec["impl"])
     raise ValueError(f"unknown implementation {spec['impl']!r}")
 
