@@ -215,11 +215,23 @@ def test_launch_flags_need_distributed(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def _long_spec(tmp_path):
+def _long_spec(tmp_path, T=2.0, n=40):
     spec = tmp_path / "long.toml"
-    spec.write_text("[sweep]\nT = 2.0\n[fixed]\nt_s = 0.1\n[grid]\n"
-                    "k_a = {start = 0.5, stop = 8.0, num = 40, scale = \"log\"}\n")
+    spec.write_text(f"[sweep]\nT = {T}\n[fixed]\nt_s = 0.1\n[grid]\n"
+                    f"k_a = {{start = 0.5, stop = 8.0, num = {n}, scale = \"log\"}}\n")
     return spec
+
+
+def _wait_for_start(folder, proc, timeout=240):
+    """Until process 0 holds the folder (chunks/state.json): every process has started (JAX's
+    preemption service catches SIGTERM from then on) and no chunk has finished compiling."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout:
+        if os.path.exists(os.path.join(folder, "chunks", "state.json")):
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    raise AssertionError("the sweep did not start")
 
 
 def _wait_for_chunks(folder, n, proc, timeout=240):
@@ -240,7 +252,7 @@ def _resume_command(line):
 
 
 def test_sigterm_keeps_finished_chunks_and_prints_the_resume_command(tmp_path):
-    spec = _long_spec(tmp_path)
+    spec = _long_spec(tmp_path, T=10.0, n=100)  # 50 chunks of 2 x 10000 steps: a second or more after the first
     out = str(tmp_path / "o")
     p = subprocess.Popen(UKJAX + ["sweep", str(spec), "--out", out, "--chunk", "1", "--no-progress"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(_env(), XLA_FLAGS=""))
@@ -251,13 +263,13 @@ def test_sigterm_keeps_finished_chunks_and_prints_the_resume_command(tmp_path):
     lines = [line for line in _error_lines(err, "sweep") if "first chunk" not in line]
     assert len(lines) == 1 and lines[0].startswith("ukjax sweep: terminated (SIGTERM); "), err
     kept = sorted(f for f in os.listdir(os.path.join(out, "chunks")) if f.startswith("chunk_"))
-    assert f"{len(kept)} finished chunk" in lines[0] and 1 <= len(kept) < 20  # 2 devices: 20 chunks
+    assert f"{len(kept)} finished chunk" in lines[0] and 1 <= len(kept) < 50  # 2 devices: 50 chunks
     assert not os.path.exists(os.path.join(out, "meta.json"))
     cmd = _resume_command(lines[0])
     assert cmd == ["sweep", str(spec), "--out", out, "--resume", "--chunk", "1"]
     assert cli.main(cmd + ["--no-progress"]) == 0
     meta = json.load(open(os.path.join(out, "meta.json")))
-    assert meta["resumed_chunks"] == len(kept) and meta["rollouts"] == 40
+    assert meta["resumed_chunks"] == len(kept) and meta["rollouts"] == 100
 
 
 @pytest.mark.slow
@@ -265,14 +277,14 @@ def test_sigterm_to_one_of_two_processes_stops_both_then_one_process_resumes(tmp
     spec = _long_spec(tmp_path)
     out = str(tmp_path / "o")
     procs = _launch(["sweep", str(spec), "--out", out, "--chunk", "1", "--no-progress"])
-    _wait_for_chunks(out, 1, procs[0])
+    _wait_for_start(out, procs[0])  # before the first chunk: a fast machine cannot finish first
     procs[1].send_signal(signal.SIGTERM)  # a scheduler may signal one task first: both stop together
     res = _wait(procs, timeout=120)
     assert [rc for rc, _, _ in res] == [143, 143], res
     kept = sorted(f for f in os.listdir(os.path.join(out, "chunks")) if f.startswith("chunk_"))
     for i, (_, _, err) in enumerate(res):
         (line,) = [x for x in _error_lines(err, "sweep") if "first chunk" not in x]
-        assert f"{len(kept)} finished chunks kept" in line and f"--process-id {i}" in line
+        assert f"{len(kept)} finished chunk" in line and f"--process-id {i}" in line
         assert "--resume" in _resume_command(line)
     # resume with another number of processes (one): the same bits as one uninterrupted process
     res = app_sweep.run_spec(str(spec), out, progress=False, resume=True)
@@ -284,7 +296,7 @@ def test_sigterm_to_one_of_two_processes_stops_both_then_one_process_resumes(tmp
 
 @pytest.mark.slow
 def test_a_process_killed_mid_sweep_leaves_the_chunks_and_resume_completes(tmp_path):
-    spec = _long_spec(tmp_path)
+    spec = _long_spec(tmp_path, T=20.0, n=200)  # 100 chunks of 2 x 20000 steps: seconds after the first
     out = str(tmp_path / "o")
     procs = _launch(["sweep", str(spec), "--out", out, "--chunk", "1", "--no-progress"])
     _wait_for_chunks(out, 1, procs[0])
@@ -294,5 +306,7 @@ def test_a_process_killed_mid_sweep_leaves_the_chunks_and_resume_completes(tmp_p
     assert rc == 3, err
     (line,) = [x for x in _error_lines(err, "sweep") if "first chunk" not in x]
     assert "lost contact with another process" in line and "resume with:" in line
+    kept = sorted(f for f in os.listdir(os.path.join(out, "chunks")) if f.startswith("chunk_"))
+    assert f"{len(kept)} finished chunk" in line and 1 <= len(kept) < 100
     res = app_sweep.run_spec(str(spec), out, progress=False, resume=True)
-    assert res.meta["resumed_chunks"] >= 1 and res.meta["rollouts"] == 40
+    assert res.meta["resumed_chunks"] == len(kept) and res.meta["rollouts"] == 200
