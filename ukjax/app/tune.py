@@ -125,8 +125,9 @@ class _Bar:
 
 def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
         params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
-        control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False, no_progress=False, devices=None,
-        distributed=False, coordinator=None, num_processes=None, process_id=None, init_timeout=None):
+        control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False,
+        no_progress=False, devices=None, distributed=False, coordinator=None, num_processes=None,
+        process_id=None, init_timeout=None):
     """``ukjax tune``: check everything, tune, write the outputs into ``out``.
 
     The arguments are the parsed flags (controller None: the gains file's, else arc; dt None:
