@@ -42,6 +42,8 @@ def main(argv=None):
     loops = {
         "continuous": (Config(T=a.T, dt=1e-3), base),
         "sampled Tc = 1 ms": (Config(T=a.T, dt=1e-3, control_period=1e-3), base),
+        "sampled Tc = 2 ms, delay 1, 24 V": (Config(T=a.T, dt=1e-3, control_period=2e-3, delay=1),
+                                             base._replace(U_max=24.0)),
         "sampled Tc = 2 ms, delay 1, 24 V, noise": (Config(T=a.T, dt=1e-3, control_period=2e-3, delay=1), hw),
     }
     dtype = jnp.result_type(float)
