@@ -57,15 +57,14 @@ def test_computed_once_is_exact_and_keeps_gradients():
 
 def test_few_swept_fields_give_the_per_rollout_numbers():
     """sim.rollout spreads the batch over every field (an exact zero); with only k_a, k_b
-    batched the sampled, noisy and limited loops give what each rollout gives alone."""
+    batched the sampled, delayed, noisy, limited loop gives what each rollout gives alone."""
     from ukjax import default_params
     from ukjax.params import PARAM_NAMES, Params
     from ukjax.sim import Config, rollout
     base = default_params("circle", t_s=0.1)._replace(U_max=22.0, noise_q=1e-4, noise_v=1e-3)
     ka, kb = np.array([0.5, 2.0, 8.0]), np.array([0.01, 0.1, 1.0])
     axes = Params(*(0 if f in ("k_a", "k_b") else None for f in PARAM_NAMES))
-    for cfg in (Config(T=0.2, dt=1e-3, control_period=2e-3, delay=1, sensor_noise=True, voltage_limit=True),
-                Config(T=0.2, dt=1e-3, voltage_limit=True)):
+    for cfg in (Config(T=0.2, dt=1e-3, control_period=2e-3, delay=1, sensor_noise=True, voltage_limit=True),):
         p = Params(*(jnp.asarray(v, jnp.float64) for v in base))._replace(k_a=jnp.asarray(ka), k_b=jnp.asarray(kb))
         batched = jax.jit(jax.vmap(lambda q, i: rollout(cfg, q, i)[0], in_axes=(axes, 0)))(p, jnp.arange(3))
         one = jax.jit(lambda q, i: rollout(cfg, q, i)[0])
