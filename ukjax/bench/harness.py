@@ -603,7 +603,7 @@ def analysis(res: dict, ndev: int) -> list:
             out.append(
                 f"numba beats {uk} at B = {', '.join(str(x[0]) for x in lost)} (at B = {B}: {_fmt_rate(n)} vs "
                 f"{_fmt_rate(a)} steps/s; ukjax-f64-1dev {_fmt_rate(u1[bs['sizes'].index(B)])}). Few rollouts "
-                "means a latency-bound loop: XLA:CPU runs each scan iteration as a sequence of about 50 fused "
+                "means a latency-bound loop: XLA:CPU runs each scan iteration as a sequence of about 60 fused "
                 "kernels (count them in `jax.jit(...).lower(...).compile().as_text()`), each with a fixed "
                 "dispatch cost, while numba compiles the RK4 step into one straight-line scalar function "
                 f"({1e6 / n:.1f} microseconds per step in this run). Sharding a handful of rollouts over 2 devices only adds "
