@@ -131,8 +131,11 @@ def sincos(x):
 
     XLA:CPU lowers float64 sin and cos to scalar libm calls (about 30% of the batched step's
     time); this form vectorises. Within 2 ulp of libm for |x| < 1e6 (a larger angle means the
-    rollout has diverged). The result is materialised (optimization_barrier) so XLA does not
-    recompute the polynomials inside every consumer. float32 and lower use jnp.sin, jnp.cos.
+    rollout has diverged). The result passes an optimization_barrier, meant to keep XLA from
+    recomputing the polynomials inside every consumer; on XLA:CPU (jaxlib 0.10.2) the barrier is
+    expanded before fusion, so it compiles to the same kernels as ``sincos_fused`` (measured:
+    benchmarks/RESULTS.md); ``loop.computed_once`` is what materialises a value there.
+    float32 and lower use jnp.sin, jnp.cos.
     Derivatives: d sin = cos dx, d cos = -sin dx (custom_jvp), any order.
     """
     x = jnp.asarray(x)
