@@ -11,7 +11,6 @@ that one pass stays short (the per-step rate of a compiled chunk does not depend
 First, the metrics of float32, numba and C against ukjax float64 on the same 16 rollouts.
 """
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -19,6 +18,7 @@ import time
 
 from ukjax import default_params
 from ukjax.bench import cpeer, harness
+from ukjax.bench.harness import finish  # noqa: E402
 
 SIZES = (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)
 
@@ -103,10 +103,7 @@ def main(argv=None):
     print(harness._md_table(head, rows))
     print(f"\nload average {res['loadavg_start'][0]:.2f} at start, {res['loadavg_end'][0]:.2f} at end; "
           f"{res['wall_s']:.0f} s")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=2)
-    return 0
+    return finish(a.json, res)
 
 
 if __name__ == "__main__":

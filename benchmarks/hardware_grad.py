@@ -12,7 +12,6 @@ Float64, circle, ARC, dt = 1 ms.
 """
 import argparse
 import dataclasses
-import json
 import os
 import statistics
 import sys
@@ -28,6 +27,7 @@ import jax.numpy as jnp  # noqa: E402
 from ukjax import default_params, tune  # noqa: E402
 from ukjax.bench.runner import GRAD_PARAMS, as_arrays, shard_plants  # noqa: E402
 from ukjax.sim import Config, with_hardware  # noqa: E402
+from ukjax.bench.harness import finish  # noqa: E402
 
 
 def main(argv=None):
@@ -88,10 +88,7 @@ def main(argv=None):
     for r in rows:
         print(f"| {r['loop']} | {r['mode']} | {r['time_s']:.3f} | {r['x_forward']:.2f} | "
               f"{r['x_continuous_same_mode']:.2f} | {r['compile_s']:.1f} |")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump({"B": a.B, "T": a.T, "rounds": a.rounds, "loadavg": os.getloadavg()[0], "rows": rows}, f, indent=2)
-    return 0
+    return finish(a.json, {"B": a.B, "T": a.T, "rounds": a.rounds, "loadavg": os.getloadavg()[0], "rows": rows})
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ reports the median rollout-steps/s of each and its ratio to the continuous loop.
 circle, ARC, dt = 1 ms, all host devices (one per core).
 """
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -22,6 +21,7 @@ import numpy as np  # noqa: E402
 
 from ukjax import batch, default_params  # noqa: E402
 from ukjax.sim import Config  # noqa: E402
+from ukjax.bench.harness import finish  # noqa: E402
 
 
 def main(argv=None):
@@ -63,10 +63,7 @@ def main(argv=None):
            "rollout_steps_per_s": rate, "ratio_to_continuous": {k: r / rate["continuous"] for k, r in rate.items()}}
     for k, r in rate.items():
         print(f"{k:28s} {r / 1e6:7.2f} M rollout-steps/s   {r / rate['continuous']:.2f}x continuous")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=2)
-    return 0
+    return finish(a.json, res)
 
 
 if __name__ == "__main__":

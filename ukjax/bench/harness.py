@@ -577,6 +577,14 @@ def ratio_rows(res: dict, ndev: int) -> tuple:
     return header, rows
 
 
+def finish(path, res: dict) -> int:
+    """End of a benchmarks/ script: write ``res`` as JSON to ``path`` (atomically; None: not at
+    all) and return the exit status 0."""
+    if path:
+        files.write_json(path, res)
+    return 0
+
+
 def _md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
