@@ -29,6 +29,8 @@ import socket
 import sys
 import threading
 
+from .messages import one_line
+
 #: default of --init-timeout [s]: how long a process waits for every process to connect
 DEFAULT_INIT_TIMEOUT = 120.0
 #: the runtime's own deadline is later than ours, so that the watchdog speaks first
@@ -197,10 +199,6 @@ def _kind(err: BaseException) -> str:
     return "RuntimeError"
 
 
-def _one_line(err: BaseException) -> str:
-    return (str(err).splitlines() or [""])[0] or type(err).__name__
-
-
 def _allgather_bytes(data: bytes) -> list:
     import numpy as np
     from jax.experimental import multihost_utils
@@ -211,7 +209,7 @@ def _allgather_bytes(data: bytes) -> list:
         buf[:len(data)] = np.frombuffer(data, np.uint8)
         rows = np.asarray(multihost_utils.process_allgather(buf)).reshape(len(sizes), width)
     except Exception as err:  # the runtime's error when a peer is gone (gloo: connection reset)
-        raise PeerLost(f"lost contact with another process ({_one_line(err)})") from None
+        raise PeerLost(f"lost contact with another process ({one_line(err)})") from None
     return [bytes(rows[i, :int(n)]) for i, n in enumerate(sizes)]
 
 
@@ -228,7 +226,7 @@ def exchange(err: BaseException | None, payload=None) -> list:
         if err is not None:
             raise err
         return [payload]
-    mine = {"kind": _kind(err) if err is not None else None, "msg": _one_line(err) if err is not None else None,
+    mine = {"kind": _kind(err) if err is not None else None, "msg": one_line(err) if err is not None else None,
             "payload": payload if err is None else None}
     records = [json.loads(b.decode("utf-8")) for b in _allgather_bytes(json.dumps(mine).encode("utf-8"))]
     for i, rec in enumerate(records):

@@ -12,3 +12,8 @@ def warn(cmd: str, msg: str) -> None:
 def info(msg: str) -> None:
     """One progress or status line on stderr (stdout stays clean for data)."""
     print(msg, file=sys.stderr, flush=True)
+
+
+def one_line(err: BaseException) -> str:
+    """An error as one line: the first line of its text, else its type's name."""
+    return (str(err).splitlines() or [""])[0] or type(err).__name__

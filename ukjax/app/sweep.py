@@ -414,7 +414,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                 if not several:
                     raise
                 # the runtime's words when a peer is gone (gloo: "connection reset by peer")
-                raise dist.PeerLost(f"lost contact with another process ({dist._one_line(err)})") from None
+                raise dist.PeerLost(f"lost contact with another process ({messages.one_line(err)})") from None
             computed += stop - start
             mine += batch.local_rows(run_g, stop - start)
             bar.update(stop - start)

@@ -176,7 +176,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         except (ValueError, RuntimeError) as e:
             if not distributed or isinstance(e, dist.PeerLost):
                 raise
-            dist.abandon(f"ukjax {CMD}: error: lost contact with another process ({dist._one_line(e)}); "
+            dist.abandon(f"ukjax {CMD}: error: lost contact with another process ({messages.one_line(e)}); "
                          "nothing written")
         finally:
             bar.close()
