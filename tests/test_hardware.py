@@ -61,7 +61,12 @@ def test_noise_is_seeded_and_zero_noise_is_the_noiseless_run():
     base = default_params("circle", t_s=0.2)
     quiet = _m(cfg, base)
     zero = _m(Config(T=0.5, control_period=2e-3, sensor_noise=True), base)  # noise stage in, std 0
-    assert zero == quiet
+    # the same numbers to the last few bits, not bitwise: with the noise stage in, the loop is
+    # another program, and XLA:CPU, compiling each time loop whole (ukjax/xla.py), may round
+    # the controller's sums differently (measured: 3 of 18 metrics differ, by at most 3 ulps)
+    assert zero.keys() == quiet.keys()
+    for k in quiet:
+        np.testing.assert_allclose(zero[k], quiet[k], rtol=4e-15, atol=0, err_msg=k)
     p = base._replace(noise_q=1e-4, noise_v=1e-3, noise_seed=3.0)
     a, b = _m(cfg, p), _m(cfg, p)
     c = _m(cfg, p._replace(noise_seed=4.0))

@@ -258,13 +258,13 @@ def test_noise_seed_same_seed_same_numbers_different_seed_different(noisy):
     assert a["e_rms"] != c["e_rms"] and a["U_A_rms"] != c["U_A_rms"]
 
 
-def test_zero_noise_is_the_noiseless_sampled_run_exactly(noisy):
+def test_zero_noise_is_the_noiseless_sampled_run_to_the_last_bits(noisy):
     cfg, p, run = noisy
     quiet = p._replace(noise_q=0.0, noise_v=0.0, noise_seed=5.0)
     with_stage = run(dataclasses.replace(cfg, sensor_noise=True), quiet, 7)
     without = run(cfg, quiet, 0)
-    for k in FLOATS[:-1]:
-        assert float(with_stage[k]) == float(without[k]), k
+    for k in FLOATS[:-1]:  # to the last few bits (another program: see test_hardware's twin test)
+        np.testing.assert_allclose(float(with_stage[k]), float(without[k]), rtol=4e-15, atol=0, err_msg=k)
     # and through the CLI: --set noise_q=0 is the noiseless sampled run
     assert simulate(cfg, quiet).metrics == simulate(cfg, p._replace(noise_q=0.0, noise_v=0.0)).metrics
 

@@ -351,3 +351,20 @@ def test_huge_learning_rate_stays_finite_and_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and "no gains were written" in err[0], err
     assert not os.path.exists(os.path.join(out, "gains.json"))
+
+
+def test_alongside_returns_both_results_and_raises_either_error():
+    from ukjax.tune import _alongside
+    import threading
+    seen = []
+    assert _alongside(lambda: seen.append(threading.current_thread().name) or 1, lambda: 2) == (1, 2)
+    assert seen and seen[0].startswith("ukjax-eval")  # the job ran in the second thread
+
+    def boom(msg):
+        def f():
+            raise ValueError(msg)
+        return f
+    with pytest.raises(ValueError, match="job"):
+        _alongside(boom("job"), lambda: 2)
+    with pytest.raises(ValueError, match="main"):
+        _alongside(lambda: 1, boom("main"))
