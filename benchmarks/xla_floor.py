@@ -9,6 +9,8 @@ One device, float64, steady state (compiled and run once before timing; medians 
               one more kernel per iteration;
   ukjax B     one ukjax step (circle, ARC, RK4, every metric) at B = 1, 4, 16: per step, with the
               number of fusions in its while body (jax.jit(...).lower(...).compile().as_text()).
+ukjax's XLA option (ukjax/xla.py) is on unless UKJAX_XLA_DEFAULTS=0: with it every while loop
+is one hoisted function, so the kernel counts no longer cost a dispatch each; run both ways.
 """
 import argparse
 import json
@@ -21,6 +23,7 @@ import time
 os.environ["XLA_FLAGS"] = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
                                    if "device_count" not in f) + " --xla_force_host_platform_device_count=1"
 
+import ukjax  # noqa: E402  (before JAX starts: ukjax's XLA option, ukjax/xla.py, unless UKJAX_XLA_DEFAULTS=0)
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -93,7 +96,8 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=20000, help="scan length (steps)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    res = {"n": a.n, "loadavg": os.getloadavg()[0]}
+    res = {"n": a.n, "loadavg": os.getloadavg()[0], "xla_option": ukjax.xla.active()}
+    print(f"ukjax's XLA option (every while loop compiled whole): {'on' if res['xla_option'] else 'off'}")
     res["trivial_us"] = trivial(a.n) * 1e6
     print(f"trivial scan (x + 1, scalar): {res['trivial_us']:.3f} us per iteration")
     res["kernels"] = {}

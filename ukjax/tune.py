@@ -43,7 +43,9 @@ TUNABLE = {"arc": ARC_GAINS, "pid": PID_GAINS}
 DEFAULT_TUNED = {"arc": tuple(g for g in ARC_GAINS if g != "alpha0"), "pid": PID_GAINS}
 FLAVOURS = ("mean", "cvar", "max")
 CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plants kept)
-REMAT_EVERY = 200       # steps per jax.checkpoint chunk (MEASURED.md: 100-200 is the sweet spot)
+REMAT_EVERY = 20        # steps per jax.checkpoint chunk: with every loop compiled whole (ukjax/xla.py)
+                        # short chunks stay in cache (B = 256, T = 20 s: 8.9x a forward pass at 20,
+                        # 14.6x at 200; MEASURED.md's 100-200 predates it; benchmarks/RESULTS.md)
 CLIP_NORM = 10.0        # global-norm clip of the log-space gradient (only spikes are clipped)
 LOG_RANGE = 20.0        # the tuned gains stay within a factor e^20 of the start (finite at any lr)
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
