@@ -368,3 +368,15 @@ def test_alongside_returns_both_results_and_raises_either_error():
         _alongside(boom("job"), lambda: 2)
     with pytest.raises(ValueError, match="main"):
         _alongside(lambda: 1, boom("main"))
+
+
+def test_alongside_does_not_wait_for_the_job_when_main_fails():
+    import time
+    from ukjax.tune import _alongside
+
+    def main():
+        raise KeyboardInterrupt
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        _alongside(lambda: time.sleep(5), main)
+    assert time.perf_counter() - t0 < 2.5  # Ctrl-C during tuning stops at once

@@ -528,19 +528,27 @@ def _alongside(job: Callable, main: Callable):
     """(job(), main()): job in a second thread while main runs in this one, when this is the only
     process (so XLA compiles both at once, on two cores, and runs them side by side); else one
     after the other, job first (across processes every process must issue the same collectives
-    in the same order, which two threads would not). main's exception wins; job's is raised after
-    main returns. The results are those of the two calls made one after the other."""
+    in the same order, which two threads would not). main's exception is raised at once (the job,
+    a daemon thread, is abandoned: Ctrl-C does not wait for it); job's is raised after main
+    returns. The results are those of the two calls made one after the other."""
     if jax.process_count() > 1:
         return job(), main()
-    import concurrent.futures
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="ukjax-eval") as pool:
-        fut = pool.submit(job)
+    import threading
+    box = {}
+
+    def run():
         try:
-            out = main()
-        except BaseException:
-            fut.cancel()
-            raise
-        return fut.result(), out
+            box["out"] = job()
+        except BaseException as e:  # handed to the caller below
+            box["err"] = e
+
+    thread = threading.Thread(target=run, name="ukjax-eval", daemon=True)
+    thread.start()
+    out = main()
+    thread.join()
+    if "err" in box:
+        raise box["err"]
+    return box["out"], out
 
 
 # --- settings and the whole job ---
