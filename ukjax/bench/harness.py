@@ -612,12 +612,13 @@ def analysis(res: dict, ndev: int) -> list:
                 f"numba beats {uk} at B = {', '.join(str(x[0]) for x in lost)} (at B = {B}: {_fmt_rate(n)} vs "
                 f"{_fmt_rate(a)} steps/s; ukjax-f64-1dev {_fmt_rate(u1[bs['sizes'].index(B)])}). Few rollouts "
                 "means a latency-bound loop: XLA:CPU runs each scan iteration as a sequence of about 60 fused "
-                "kernels (count them in `jax.jit(...).lower(...).compile().as_text()`), each with a fixed "
-                "dispatch cost, while numba compiles the RK4 step into one straight-line scalar function "
+                "kernels (count them in `jax.jit(...).lower(...).compile().as_text()`), each a pass over its "
+                "own buffers (and, unless ukjax's XLA option compiles the loop whole, ukjax/xla.py, each "
+                "dispatched separately), while numba compiles the RK4 step into one straight-line scalar function "
                 f"({1e6 / n:.1f} microseconds per step in this run). Sharding a handful of rollouts over 2 devices only adds "
                 "synchronisation. Unrolling the scan (unroll 2-16) made B = 1 slower on this machine, not faster "
-                "(bigger loop bodies, longer compiles). Once each kernel works on dozens of rollouts the "
-                "dispatch cost is amortised and ukjax leads; this is where sweeps and robust tuning live.")
+                "(bigger loop bodies, longer compiles). Once each kernel works on dozens of rollouts its fixed "
+                "cost is amortised and ukjax leads; this is where sweeps and robust tuning live.")
     g = res.get("gradient", {}).get("rows", [])
     for B in sorted({r["B"] for r in g}):
         plain = [r for r in g if r["B"] == B and r["what"] == "grad" and r["time_s"]]
@@ -658,7 +659,9 @@ def analysis(res: dict, ndev: int) -> list:
             "ratio look worse than MEASURED.md's 7x. Tried while writing this benchmark, none a clear gain "
             "beyond the noise of a loaded machine: no checkpointing (one rollout about 25% faster; unusable "
             "memory for batches), chunks of 50 to 1000 steps, and checkpointing every step inside the chunks "
-            "(B = 256, T = 2 s: 0.50 to 0.65 s against 0.067 s forward). Peak memory stays far under 1 GB.")
+            "(B = 256, T = 2 s: 0.50 to 0.65 s against 0.067 s forward), all before every loop was compiled "
+            "whole (ukjax/xla.py); since then short chunks stay in cache and `tune` uses 20 steps (B = 256, "
+            "T = 20 s: 8.9x against 14.6x at 200; benchmarks/grad_ratio.py). Peak memory stays far under 1 GB.")
     jf = [r for r in g if r["what"] == "jacfwd" and r["over_forward"]]
     rv = [r for r in g if r["what"] == "grad" and r["B"] == 1 and r["over_forward"]]
     if jf and rv:
@@ -667,8 +670,8 @@ def analysis(res: dict, ndev: int) -> list:
             f"tangent per gain ({len(res['gradient']['params'])}) costs {jf[0]['over_forward']:.1f}x forward "
             f"against {min(r['over_forward'] for r in rv):.1f}x for checkpointed reverse mode, stores no "
             f"residuals (peak {jf[0]['peak_mb']:.0f} MiB) and compiles faster ({jf[0]['compile_s']:.0f} s). "
-            "The tangents ride in the same fused kernels as the primal values, and with one rollout the "
-            "kernel count, not the arithmetic, sets the time. `ukjax tune --grad auto` (the default) uses it "
+            "The tangents ride in the same fused kernels as the primal values, and it needs no second, "
+            "backward loop. `ukjax tune --grad auto` (the default) uses it "
             "for the nominal plant; for batches of plants reverse mode wins (forward mode's work grows with "
             "the number of gains).")
     chk = res["check"]["impls"].get(uk.replace("f64", "f32"), {})
