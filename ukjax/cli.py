@@ -58,7 +58,7 @@ def cache_dir(environ=os.environ) -> str | None:
 
 def _configure_cache(jax):
     """JAX's persistent compilation cache: a second run of the same command loads its programs
-    instead of compiling them (``ukjax tune --steps 30``: 30 s cold, 15 s warm). The cache holds
+    instead of compiling them (``ukjax tune --steps 30``: 16-19 s cold, 8-10 s warm). The cache holds
     compiled code only, so no number depends on it; a folder that cannot be created or written
     (a read-only home) means no cache, silently."""
     d = cache_dir()

@@ -9,8 +9,8 @@ and a step changes them by a relative amount. The optimiser is optax:
 apply_if_finite(chain(clip_by_global_norm, adam)). Loss, gradient through the whole horizon and
 the optax update form one jitted train step. The gradient is reverse mode (jax.checkpoint around
 chunks of ``REMAT_EVERY`` steps, so memory is bounded) for plant batches, and by default forward
-mode (jax.jacfwd, one tangent per gain) for the nominal plant alone, where it is about 6x cheaper
-on a CPU (``grad_mode``); both are exact and tested against central differences.
+mode (jax.jacfwd, one tangent per gain, no checkpoints) for the nominal plant alone, where it is
+cheaper on a CPU (``grad_mode``); both are exact and tested against central differences.
 
 Robust plants (``PlantDistribution``): mass-variation amplitude dm ~ U(0, dm_max); motor
 mismatch dT1, dT2 ~ base + U(-h, h) independently; initial position (x0, y0) and velocity
@@ -598,8 +598,9 @@ def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str,
 
 
 def grad_mode(choice: str, n_plants: Optional[int]) -> str:
-    """'auto': forward mode for one rollout (measured 2.5x a rollout against 14.6x for
-    checkpointed reverse mode, 20 s circle, 2-core CPU), reverse mode for a batch of plants."""
+    """'auto': forward mode for one rollout, reverse mode for a batch of plants (20 s circle, 2-core
+    CPU, benchmarks/grad_ratio.py: one plant 44 ms forward against 58 ms reverse; from 4 plants up
+    reverse mode is cheaper, e.g. 16 plants 0.21 s against 0.26 s)."""
     if choice != "auto":
         return choice
     return "forward" if n_plants is None else "reverse"
