@@ -33,10 +33,6 @@ from ukjax.bench.runner import maxrss_mb  # noqa: E402
 from ukjax.sim import Config  # noqa: E402
 
 
-def _best(f, args, rounds):
-    return min(_once(f, args) for _ in range(rounds))
-
-
 def _once(f, args):
     t0 = time.perf_counter()
     jax.block_until_ready(f(*args))

@@ -42,9 +42,9 @@ def test_float32_falls_back_to_jnp():
 
 
 def test_computed_once_is_exact_and_keeps_gradients():
-    """loop.computed_once (the materialisation that XLA:CPU's fusion cannot undo) changes no
+    """numerics.computed_once (the materialisation that XLA:CPU's fusion cannot undo) changes no
     value, keeps NaN and inf where they are, and differentiates as the identity."""
-    from ukjax.loop import computed_once
+    from ukjax.numerics import computed_once
     x = jnp.array([-3.0, -0.0, 0.0, 1e-300, 2.5, 1e300, jnp.inf, jnp.nan])
     s, c = jax.jit(lambda v: computed_once(sincos_fused(v), v))(x)
     s0, c0 = jax.jit(sincos_fused)(x)

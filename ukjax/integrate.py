@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from .numerics import computed_once
+
 
 class RESULTS:
     """How a rollout ended (an int32 code in the results)."""
@@ -51,11 +53,10 @@ def _axpy(a, x, y):
 
 def _is_bad(y, max_state):
     big = functools.reduce(jnp.maximum, [jnp.abs(a) for a in jax.tree.leaves(y)])
-    # computed once (a division by an exact 1 that XLA cannot fold: it does not duplicate a
-    # division into several consumers): otherwise XLA:CPU recomputed every new state leaf inside
-    # the freeze select of each leaf (sampled step: 3003 -> 2568 instructions, about 15% less
-    # CPU time). inf * 0 is NaN, so a non-finite big stays non-finite.
-    big = big / (big * 0.0 + 1.0)
+    # computed once: otherwise XLA:CPU recomputed every new state leaf inside the freeze select
+    # of each leaf (sampled step: 3003 -> 2568 instructions, about 15% less CPU time). inf * 0
+    # is NaN, so a non-finite big stays non-finite.
+    (big,) = computed_once((big,), big)
     return ~(big <= max_state)  # also true for NaN
 
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from . import actuator, control, robot
 from .metrics import GridPoint
-from .numerics import sincos_fused
+from .numerics import computed_once, sincos_fused
 
 
 class LoopState(NamedTuple):
@@ -76,22 +76,6 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
             U, U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc), None
         return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)
     return field
-
-
-def computed_once(values: tuple, like) -> tuple:
-    """``values`` (a tuple of arrays), materialised once instead of recomputed in each consumer.
-
-    XLA:CPU duplicates cheap elementwise producers (the sin/cos polynomials, the noise hash)
-    into every fused kernel that reads them, and lax.optimization_barrier does not stop it there
-    (it is expanded before fusion). A division is "expensive" to XLA, so it is never duplicated:
-    each value is divided by an exact 1 that XLA cannot fold (like * 0 + 1, with ``like`` finite
-    wherever the values are; elsewhere both are NaN already). x / 1 = x, so no number changes.
-    Measured on the batch runner (B = 1024, float64, one device, in-process A/B): the
-    continuous loop's grid-point voltages 12-19% faster, the limited loop 12%, the noisy
-    sampled loop 23%; the held-voltage plant's per-stage sin/cos 30% slower (not used there).
-    """
-    one = like * 0.0 + 1.0
-    return tuple(v / one for v in values)
 
 
 def _freeze(ctrl_dot, sat):

@@ -134,7 +134,7 @@ def sincos(x):
     rollout has diverged). The result passes an optimization_barrier, meant to keep XLA from
     recomputing the polynomials inside every consumer; on XLA:CPU (jaxlib 0.10.2) the barrier is
     expanded before fusion, so it compiles to the same kernels as ``sincos_fused`` (measured:
-    benchmarks/RESULTS.md); ``loop.computed_once`` is what materialises a value there.
+    benchmarks/RESULTS.md); ``computed_once`` is what materialises a value there.
     float32 and lower use jnp.sin, jnp.cos.
     Derivatives: d sin = cos dx, d cos = -sin dx (custom_jvp), any order.
     """
@@ -149,3 +149,19 @@ def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     s, c = sincos(x)
     return (s, c), (c * dx, -s * dx)
+
+
+def computed_once(values: tuple, like) -> tuple:
+    """``values`` (a tuple of arrays), materialised once instead of recomputed in each consumer.
+
+    XLA:CPU duplicates cheap elementwise producers (the sin/cos polynomials, the noise hash)
+    into every fused kernel that reads them, and lax.optimization_barrier does not stop it there
+    (it is expanded before fusion). A division is "expensive" to XLA, so it is never duplicated:
+    each value is divided by an exact 1 that XLA cannot fold (like * 0 + 1, with ``like`` finite
+    wherever the values are; elsewhere both are NaN already). x / 1 = x, so no number changes.
+    Measured on the batch runner (B = 1024, float64, one device, in-process A/B): the
+    continuous loop's grid-point voltages 12-19% faster, the limited loop 12%, the noisy
+    sampled loop 23%; the held-voltage plant's per-stage sin/cos 30% slower (not used there).
+    """
+    one = like * 0.0 + 1.0
+    return tuple(v / one for v in values)
