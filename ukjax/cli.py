@@ -37,7 +37,7 @@ def _configure_jax(x32: bool, devices: int | None = None):
 #: values of UKJAX_CACHE_DIR that turn the persistent compilation cache off
 CACHE_OFF = ("", "0", "off", "none", "no")
 #: programs that compile faster than this are not worth a cache entry [s]
-CACHE_MIN_COMPILE_S = 0.5
+CACHE_MIN_COMPILE_S = 0.0
 
 
 def cache_dir(environ=os.environ) -> str | None:
@@ -72,6 +72,9 @@ def _configure_cache(jax):
         return
     jax.config.update("jax_compilation_cache_dir", d)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+    from . import traces
+    from .app.files import TraceFolder
+    traces.configure(TraceFolder(os.path.join(d, "traces")))
 
 
 def _choice(flag, names, message=None):
@@ -299,5 +302,26 @@ def main(argv=None):
     return int(code or 0)
 
 
+def entry():
+    """The ``ukjax`` command: main(), then leave without the interpreter's teardown.
+
+    Every output is written, renamed into place and closed by the time main() returns; what is
+    left is tearing down JAX's runtime and the interpreter's modules, about 1 s after a tune
+    (measured: 7.6-7.9 s against 8.9 s for the whole ``tune --steps 30``). Standard output and
+    error are flushed first; a process of a jax.distributed run, or one whose streams cannot
+    be flushed (a closed pipe), exits the usual way.
+    """
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except Exception:
+        sys.exit(code)
+    dist = sys.modules.get("jax._src.distributed")
+    if dist is not None and getattr(dist.global_state, "client", None) is not None:
+        sys.exit(code)
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import jax.numpy as jnp
 
-from . import control, integrate, loop
+from . import control, integrate, loop, traces
 from . import metrics as M
 from . import trajectory as traj
 from .metrics import METRIC_NAMES
@@ -306,7 +306,7 @@ def simulate(cfg: Config = Config(), params: Optional[Params] = None, record_eve
         params = default_params(cfg.trajectory)
     check_run(cfg, params)
     cfg = with_hardware(cfg, params)
-    metrics, rec = _rollout_jit(cfg, params)
+    metrics, rec = traces.cached("rollout", functools.partial(_rollout_jit, cfg), cfg)(params)
     metrics = {k: (bool(v) if k in M.FLAG_METRICS else float(v)) for k, v in metrics.items()}
     record = None if rec is None else {k: np.asarray(v) for k, v in rec._asdict().items()}
     return Result(metrics, record)

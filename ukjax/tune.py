@@ -36,6 +36,7 @@ import optax
 
 from .objective import Weights, objective
 from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
+from . import traces
 from .sim import Config, check_run, rollout, simulate, with_hardware
 
 #: Gains each controller may tune, and the default selection (all but alpha0).
@@ -443,6 +444,8 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     mesh = _batch_mesh(n) if batched else None
     if mesh is not None:
         step = _replicated_step(step, mesh)
+    else:
+        step = traces.cached("train_step", step, (cfg, names, flavour, weights, lr, mode, batched))
     return optimise(step, theta0, data, steps, lr, progress, n)
 
 
@@ -461,7 +464,7 @@ def _grad_fn(cfg: Config, names: tuple):
 def evaluate_batch(cfg: Config, plants: Params) -> dict:
     """Mean metrics and objective over a plant batch (one jitted vmap); 'diverged' becomes the
     fraction diverged."""
-    fn = _eval_fn(cfg)
+    fn = traces.cached("evaluate_batch", _eval_fn(cfg), cfg)
     m = {k: _gather(v) for k, v in fn(_shard_batch(_as_arrays(plants))).items()}
     return {k: float(np.mean(np.asarray(v, float))) for k, v in m.items()}
 

@@ -125,6 +125,31 @@ def atomic_path(path: str, suffix: str = ""):
             os.remove(tmp)
 
 
+class TraceFolder:
+    """The trace cache's store (ukjax.traces.Store): one file per kept trace in ``folder``,
+    written whole or not at all (atomic_path); a file that cannot be read or written is no error
+    (the trace is then made afresh)."""
+
+    def __init__(self, folder: str):
+        self.folder = folder
+
+    def read(self, name: str):
+        try:
+            with open(os.path.join(self.folder, name), "rb") as f:
+                return f.read()
+        except OSError:
+            return None
+
+    def write(self, name: str, data: bytes) -> None:
+        try:
+            os.makedirs(self.folder, exist_ok=True)
+            with atomic_path(os.path.join(self.folder, name)) as tmp:
+                with open(tmp, "wb") as f:
+                    f.write(data)
+        except OSError:
+            pass
+
+
 def write_text(path: str, text: str) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
@@ -157,12 +182,16 @@ def write_npz(path: str, **arrays) -> None:
         np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
-def save_figure(fig, path: str, dpi: int = 120) -> None:
-    """Save a matplotlib figure atomically (format from the final name's extension) and close it."""
+def save_figure(fig, path: str, dpi: int = 120, crop: bool = True) -> None:
+    """Save a matplotlib figure atomically (format from the final name's extension) and close it.
+
+    crop: trim the margins to what is drawn (bbox_inches="tight", which draws the figure twice);
+    False for a figure already laid out by tight_layout (compare.png: 0.6 s against 0.85 s).
+    """
     from . import plots  # the one module that imports matplotlib
     ext = os.path.splitext(path)[1]
     with atomic_path(path, suffix=ext) as tmp:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=ext.lstrip(".") or "png")
+        fig.savefig(tmp, dpi=dpi, format=ext.lstrip(".") or "png", **({"bbox_inches": "tight"} if crop else {}))
     plots.close(fig)
 
 

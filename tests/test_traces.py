@@ -1,0 +1,147 @@
+"""The trace cache (ukjax/traces.py): a kept trace gives the very numbers of a fresh trace, its
+key changes with whatever the trace depends on, and a bad file or an unstable key only costs
+the trace."""
+import os
+import stat
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ukjax import sim, traces
+from ukjax import tune as T
+from ukjax.app.files import TraceFolder
+from ukjax.params import default_params
+
+CFG = sim.Config(T=0.6)
+BASE = default_params("circle", t_s=0.3)
+
+
+@pytest.fixture
+def cache(tmp_path):
+    """The trace cache on in a fresh folder; afterwards as it was (the CLI tests turn it on)."""
+    before = traces.store()
+    traces.configure(TraceFolder(str(tmp_path / "traces")))
+    yield tmp_path / "traces"
+    traces.configure(before)
+
+
+def _files(folder):
+    return sorted(p.name for p in folder.glob("*.trace")) if folder.exists() else []
+
+
+def _fresh_process_memo():
+    """Forget this process's loaded traces: the next call reads the file, as a new run would."""
+    traces._loaded.clear()
+
+
+def _simulate():
+    r = sim.simulate(CFG, BASE, record_every=50)
+    return r.metrics, r.record
+
+
+def _tune(steps=2):
+    """The train step in forward mode, as `ukjax tune` runs it on one plant."""
+    res = T.tune(CFG, BASE, ("k_c",), steps=steps, lr=0.05, mode="forward")
+    return res.history.objective, res.history.theta, res.grad0
+
+
+def _same(a, b):
+    """Equal to the last bit (arrays, floats, dicts of them, tuples)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _same(a[k], b[k])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _same(x, y)
+    else:
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_kept_traces_give_the_numbers_of_a_fresh_trace(cache):
+    before = traces.store()
+    traces.configure(None)
+    off_sim, off_tune = _simulate(), _tune()
+    traces.configure(TraceFolder(str(cache)))
+    cold_sim, cold_tune = _simulate(), _tune()  # exported now, then called through the export
+    names = _files(cache)
+    assert any(n.startswith("rollout-") for n in names) and any(n.startswith("train_step-") for n in names)
+    _fresh_process_memo()
+    warm_sim, warm_tune = _simulate(), _tune()  # loaded from the files
+    assert _files(cache) == names  # nothing new was traced
+    for got in (cold_sim, warm_sim):
+        _same(got, off_sim)
+    for got in (cold_tune, warm_tune):
+        _same(got, off_tune)
+    traces.configure(before)
+
+
+def test_the_key_follows_source_config_arguments_and_settings(cache, monkeypatch):
+    p = T._as_arrays(default_params("circle"))
+    k = traces.key("rollout", CFG, (p,))
+    assert traces.key("rollout", CFG, (p,)) == k
+    assert traces.key("rollout", sim.Config(T=0.7), (p,)) != k
+    assert traces.key("rollout", sim.Config(T=0.6, trajectory="square"), (p,)) != k
+    assert traces.key("evaluate_batch", CFG, (p,)) != k
+    batch = jax.tree.map(lambda v: jnp.stack([v, v]), p)
+    assert traces.key("rollout", CFG, (batch,)) != k  # shapes
+    assert traces.key("rollout", CFG, (jax.tree.map(lambda v: v.astype(jnp.float32), p),)) != k  # dtypes
+    monkeypatch.setattr(traces, "_source_digest", lambda: "an edited ukjax")
+    assert traces.key("rollout", CFG, (p,)) != k
+
+
+def test_the_config_key_is_the_same_in_a_new_process():
+    code = ("import jax; jax.config.update('jax_enable_x64', True); from ukjax import sim, traces; "
+            "from ukjax.params import default_params; from ukjax.tune import _as_arrays; "
+            "print(traces.key('rollout', sim.Config(T=0.6), (_as_arrays(default_params('circle')),)))")
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", ""))
+    keys = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                           check=True).stdout.strip() for _ in range(2)}
+    assert len(keys) == 1 and len(keys.pop()) == 64
+
+
+def test_a_function_from_outside_the_package_is_never_kept(cache):
+    def mine(t):
+        return t
+    with pytest.raises(traces._Unstable):
+        traces.stable_repr(mine)
+    f = traces.cached("user", jax.jit(lambda x: x * 2.0), (mine,))
+    assert float(f(jnp.asarray(1.5))) == 3.0
+    assert _files(cache) == []
+
+
+def _toy():
+    return traces.cached("toy", jax.jit(lambda x, y: (jnp.sin(x) * y, x + y)), ("toy",))
+
+
+def test_a_damaged_file_is_traced_afresh(cache):
+    x, y = jnp.linspace(0.0, 1.0, 5), jnp.asarray(3.0)
+    good = _toy()(x, y)
+    (path,) = [cache / n for n in _files(cache)]
+    for damaged in (b"not a pickle", path.read_bytes()[:20]):
+        path.write_bytes(damaged)
+        _fresh_process_memo()
+        _same(_toy()(x, y), good)
+
+
+def test_files_are_whole_and_readable_under_the_umask(cache):
+    old = os.umask(0o027)
+    try:
+        _toy()(jnp.ones(3), jnp.ones(3))
+    finally:
+        os.umask(old)
+    names = _files(cache)
+    assert names and sorted(os.listdir(cache)) == names  # no temporary file left
+    for n in names:
+        assert stat.S_IMODE(os.stat(cache / n).st_mode) == 0o640
+
+
+def test_a_bad_argument_is_raised_as_without_the_cache(cache):
+    with pytest.raises(ValueError, match="record_every"):
+        sim.simulate(sim.Config(T=0.6, record_every=10**6), BASE)
+    assert _files(cache) == []
