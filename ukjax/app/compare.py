@@ -123,7 +123,7 @@ def write_files(folder, runs, title="", heading=None):
     fig = plots.compare_figure([(lb, rec) for lb, _, _, rec in runs if rec is not None],
                                title=title or "ukjax compare: " + ", ".join(lb for lb, *_ in runs))
     paths = [os.path.join(folder, n) for n in ("compare.png", "compare.csv", "compare.md")]
-    files.save_figure(fig, paths[0])
+    files.save_figure(fig, paths[0], crop=False)  # compare_figure lays itself out
     files.write_text(paths[1], compare_csv(runs))
     files.write_text(paths[2], compare_markdown(runs, **({"heading": heading} if heading else {})))
     return paths

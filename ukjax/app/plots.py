@@ -384,6 +384,7 @@ def tune_loss_figure(step, objective, skipped, best_step, title=""):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title(title or "Tuning: objective per step")
+    fig.tight_layout()
     return fig
 
 

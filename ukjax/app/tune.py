@@ -16,7 +16,7 @@ from .. import tune as core
 from ..objective import Weights, describe
 from ..params import Params, default_params
 from ..sim import Config, check_run
-from . import compare, files, messages, plots
+from . import compare, files, messages
 from .common import resolve_hardware, resolve_run
 from .report import hardware_dict
 
@@ -168,6 +168,8 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
         def progress(k, loss):
             bar(k, loss)
+            if k == 1 and writer:
+                _import_aside("ukjax.app.plots")
             if dist.preempted(k):  # SIGTERM in any process: every process stops at this step
                 raise dist.Terminated("nothing written")
 
@@ -251,8 +253,18 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
             "processes": processes}
 
 
+def _import_aside(module: str) -> None:
+    """Import ``module`` (matplotlib, 0.5-0.9 s) in a daemon thread while the tuning steps run:
+    they hold the GIL only between XLA calls, so the import costs the critical path little; a
+    later ``import`` waits for it (the import lock)."""
+    import importlib
+    import threading
+    threading.Thread(target=importlib.import_module, args=(module,), name="ukjax-import", daemon=True).start()
+
+
 def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed, processes=None):
     """Write the outputs into the staging folder; print the summary line and warnings."""
+    from . import plots
     res = rep.result
     run_info = run_dict(rep, cfg, x32, steps, lr, worst, seed)
     if processes is not None:  # how the training plants were split (several processes: the evidence)
@@ -261,7 +273,7 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
     files.write_text(path("history.csv"), history_csv(res.history, names))
     what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
     files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
-                                             res.best_step, title=f"tuning {what}"), path("loss.png"))
+                                             res.best_step, title=f"tuning {what}"), path("loss.png"), crop=False)
     # before and after, as `ukjax compare` draws and tabulates runs: compare.png, .csv, .md
     compare.write_files(stage, compare.tune_report_runs(rep, cfg), title=f"{what}: before and after tuning",
                         heading=f"Before and after tuning: {what} (nominal plant)")
@@ -344,6 +356,7 @@ def write_comparison(run_dirs: Sequence[str], out: str) -> str:
     files.ensure_dir(out)
     md = comparison_markdown(rows)
     files.write_text(os.path.join(out, "comparison.md"), md)
+    from . import plots
     files.save_figure(plots.tune_comparison_figure([(lbl, m) for lbl, m, _ in rows]),
                       os.path.join(out, "comparison.png"))
     return md
