@@ -49,6 +49,12 @@ def _tune(steps=2):
     return res.history.objective, res.history.theta, res.grad0
 
 
+def _evaluate():
+    """A plant batch sharded over the devices (2 host devices in the tests)."""
+    plants = T.sample_plants(jax.random.PRNGKey(3), BASE, 4, T.PlantDistribution())
+    return T.evaluate_batch(CFG, plants)
+
+
 def _same(a, b):
     """Equal to the last bit (arrays, floats, dicts of them, tuples)."""
     if isinstance(a, dict):
@@ -66,18 +72,16 @@ def _same(a, b):
 def test_kept_traces_give_the_numbers_of_a_fresh_trace(cache):
     before = traces.store()
     traces.configure(None)
-    off_sim, off_tune = _simulate(), _tune()
+    off = _simulate(), _tune(), _evaluate()
     traces.configure(TraceFolder(str(cache)))
-    cold_sim, cold_tune = _simulate(), _tune()  # exported now, then called through the export
+    cold = _simulate(), _tune(), _evaluate()  # exported now, then called through the export
     names = _files(cache)
-    assert any(n.startswith("rollout-") for n in names) and any(n.startswith("train_step-") for n in names)
+    assert {n.split("-")[0] for n in names} == {"rollout", "train_step", "evaluate_batch"}, names
     _fresh_process_memo()
-    warm_sim, warm_tune = _simulate(), _tune()  # loaded from the files
+    warm = _simulate(), _tune(), _evaluate()  # loaded from the files
     assert _files(cache) == names  # nothing new was traced
-    for got in (cold_sim, warm_sim):
-        _same(got, off_sim)
-    for got in (cold_tune, warm_tune):
-        _same(got, off_tune)
+    _same(cold, off)
+    _same(warm, off)
     traces.configure(before)
 
 
