@@ -441,18 +441,19 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
     n = int(plants.dm.shape[0]) if batched else 1
     step = make_train_step(loss, make_optimizer(lr), mode)
+    step = traces.cached("train_step", step, (cfg, names, flavour, weights, lr, mode, batched))
     mesh = _batch_mesh(n) if batched else None
     if mesh is not None:
         step = _replicated_step(step, mesh)
-    else:
-        step = traces.cached("train_step", step, (cfg, names, flavour, weights, lr, mode, batched))
     return optimise(step, theta0, data, steps, lr, progress, n)
 
 
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
     """dJ/d(gain) on one plant, natural units, by reverse mode (checkpointed chunks)."""
     theta = jnp.asarray([getattr(p, n) for n in names], jnp.result_type(float))
-    return np.asarray(_grad_fn(_remat_cfg(cfg), tuple(names))(theta, _as_arrays(p)))
+    cfg = _remat_cfg(cfg)
+    return np.asarray(traces.cached("objective_gradient", _grad_fn(cfg, tuple(names)), (cfg, tuple(names)))(
+        theta, _as_arrays(p)))
 
 
 @functools.lru_cache(maxsize=16)
