@@ -95,6 +95,8 @@ def test_the_key_follows_source_config_arguments_and_settings(cache, monkeypatch
     batch = jax.tree.map(lambda v: jnp.stack([v, v]), p)
     assert traces.key("rollout", CFG, (batch,)) != k  # shapes
     assert traces.key("rollout", CFG, (jax.tree.map(lambda v: v.astype(jnp.float32), p),)) != k  # dtypes
+    from ukjax.batch import device_mesh
+    assert traces.stable_repr(device_mesh(1)) != traces.stable_repr(device_mesh(2))  # a Mesh names its devices
     monkeypatch.setattr(traces, "_source_digest", lambda: "an edited ukjax")
     assert traces.key("rollout", CFG, (p,)) != k
 

@@ -120,6 +120,8 @@ def stable_repr(x) -> str:
     if isinstance(x, (np.ndarray, np.generic, jax.Array)):
         a = np.asarray(x)
         return f"array({a.dtype}, {a.shape}, {hashlib.sha256(a.tobytes()).hexdigest()})"
+    if isinstance(x, jax.sharding.Mesh):  # its repr leaves out the devices
+        return f"Mesh({stable_repr(np.asarray(x.device_ids))}, {x.axis_names!r}, {tuple(map(str, x.axis_types))!r})"
     if isinstance(x, functools.partial):
         return f"partial({stable_repr(x.func)}, {stable_repr(x.args)}, {stable_repr(x.keywords)})"
     if callable(x) and hasattr(x, "__code__"):
