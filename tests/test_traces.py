@@ -151,3 +151,18 @@ def test_a_bad_argument_is_raised_as_without_the_cache(cache):
     with pytest.raises(ValueError, match="record_every"):
         sim.simulate(sim.Config(T=0.6, record_every=10**6), BASE)
     assert _files(cache) == []
+
+
+def test_the_first_call_of_each_program_hands_freed_memory_back(cache, monkeypatch):
+    calls = []
+    monkeypatch.setattr(traces, "release_freed_memory", lambda: calls.append(1))
+    f = _toy()
+    x = jnp.ones(3)
+    f(x, x)
+    f(x, x)
+    f(jnp.ones(4), jnp.ones(4))  # another shape: another program
+    assert len(calls) == 2
+
+
+def test_release_freed_memory_is_safe_to_call():
+    traces.release_freed_memory()  # glibc's malloc_trim here; a no-op where there is none

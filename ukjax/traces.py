@@ -187,6 +187,29 @@ def _committed(args: tuple) -> tuple:
     return jax.device_put(args, devices.pop() if devices else jax.devices()[0])
 
 
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    try:
+        import ctypes
+        import ctypes.util
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc.malloc_trim
+    except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to do
+        return None
+
+
+def release_freed_memory() -> None:
+    """Hand the heap's free pages back to the system (glibc's malloc_trim; elsewhere a no-op).
+
+    Loading or compiling one of our programs allocates and frees a few hundred MiB (XLA's HLO
+    module is ~2 MB of text, each loaded program keeps ~50 MiB); glibc keeps the freed pages,
+    so the process's RSS ratchets up with each program. Trimming after each first call is what
+    bounds ``tune --robust 256``'s peak (measured in benchmarks/RESULTS.md)."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 def _quick(x):
     if isinstance(x, jax.Array):
         return (x.shape, x.dtype, x.weak_type, x.sharding)
@@ -241,6 +264,9 @@ def cached(name: str, fn: Callable, static=()) -> Callable:
             if memo is not None:
                 with _lock:
                     _loaded[memo] = f
+            out = f(*args)  # the first call loads (or compiles) the program
+            release_freed_memory()
+            return out
         return f(*args)
 
     return call
