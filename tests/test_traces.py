@@ -164,5 +164,8 @@ def test_the_first_call_of_each_program_hands_freed_memory_back(cache, monkeypat
     assert len(calls) == 2
 
 
-def test_release_freed_memory_is_safe_to_call():
-    traces.release_freed_memory()  # glibc's malloc_trim here; a no-op where there is none
+def test_release_freed_memory_finds_glibc_where_there_is_one():
+    import platform
+    if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+        assert traces._malloc_trim() is not None
+    assert traces.release_freed_memory() is None  # and never raises (a no-op without glibc)
