@@ -169,3 +169,11 @@ def test_release_freed_memory_finds_glibc_where_there_is_one():
     if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
         assert traces._malloc_trim() is not None
     assert traces.release_freed_memory() is None  # and never raises (a no-op without glibc)
+
+
+def test_the_process_memo_is_bounded(cache, monkeypatch):
+    monkeypatch.setattr(traces, "MEMO_SIZE", 2)
+    f = _toy()
+    first = [f(jnp.ones(n), jnp.ones(n)) for n in (2, 3, 4)]
+    assert len(traces._loaded) == 2
+    _same(f(jnp.ones(2), jnp.ones(2)), first[0])  # the evicted one, loaded again from its file

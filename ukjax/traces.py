@@ -31,6 +31,7 @@ the same trust as the compiled programs JAX keeps there.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import hashlib
@@ -47,7 +48,10 @@ import numpy as np
 FORMAT = 1
 
 _store: Optional["Store"] = None
-_loaded: dict = {}
+#: this process's loaded programs, most recent last; at most MEMO_SIZE are held (each holds
+#: its compiled program, tens of MiB), as jit's own caches are bounded
+_loaded: "collections.OrderedDict" = collections.OrderedDict()
+MEMO_SIZE = 64
 _lock = threading.Lock()
 
 
@@ -256,7 +260,10 @@ def cached(name: str, fn: Callable, static=()) -> Callable:
         leaves, tree = jax.tree.flatten(args)
         try:  # this process's own memo: hashable, cheaper than the key (0.02 against 0.4 ms)
             memo = (name, static, tree, tuple(_quick(x) for x in leaves))
-            f = _loaded.get(memo)
+            with _lock:
+                f = _loaded.get(memo)
+                if f is not None:
+                    _loaded.move_to_end(memo)
         except TypeError:  # an unhashable static value
             memo, f = None, None
         if f is None:
@@ -264,6 +271,8 @@ def cached(name: str, fn: Callable, static=()) -> Callable:
             if memo is not None:
                 with _lock:
                     _loaded[memo] = f
+                    while len(_loaded) > MEMO_SIZE:
+                        _loaded.popitem(last=False)
             out = f(*args)  # the first call loads (or compiles) the program
             release_freed_memory()
             return out
