@@ -36,7 +36,8 @@ def _configure_jax(x32: bool, devices: int | None = None):
 
 #: values of UKJAX_CACHE_DIR that turn the persistent compilation cache off
 CACHE_OFF = ("", "0", "off", "none", "no")
-#: programs that compile faster than this are not worth a cache entry [s]
+#: programs that compile faster than this get no cache entry [s]: none, since even the small
+#: eager programs (the plant draws: ~20 of 25-250 ms each) load faster than they compile
 CACHE_MIN_COMPILE_S = 0.0
 
 
@@ -57,9 +58,10 @@ def cache_dir(environ=os.environ) -> str | None:
 
 
 def _configure_cache(jax):
-    """JAX's persistent compilation cache: a second run of the same command loads its programs
-    instead of compiling them (``ukjax tune --steps 30``: 16-19 s cold, 8-10 s warm). The cache holds
-    compiled code only, so no number depends on it; a folder that cannot be created or written
+    """JAX's persistent compilation cache, and ukjax's trace cache in its ``traces/`` folder
+    (ukjax/traces.py): a second run of the same command loads its programs instead of tracing and
+    compiling them (``ukjax tune --steps 30``: 15-21 s on a first run, 5-7 s warm). Both hold
+    programs only, so no number depends on them; a folder that cannot be created or written
     (a read-only home) means no cache, silently."""
     d = cache_dir()
     if d is None:
