@@ -46,3 +46,70 @@ def test_import_ukjax_compiles_time_loops_whole_in_a_fresh_process():
 def test_too_late_after_jax_started_is_reported_not_claimed():
     code = ("import jax, jax.numpy as jnp; jnp.zeros(1).block_until_ready()\n" + PROBE)
     assert _fresh(code).split() == ["False", "False"]
+
+
+# --- the compile options of ukjax's own programs (xla.jit) ---
+
+def test_compile_options_on_the_cpu_and_off_by_the_switch(monkeypatch):
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({"UKJAX_XLA_DEFAULTS": "0"}) is None
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({}) == xla.COMPILE_OPTIONS  # the tests run on JAX's CPU backend
+
+
+def test_a_refused_option_is_dropped_and_the_call_retried(monkeypatch):
+    """A jaxlib that does not know the option (before or after its time) runs the program
+    without it: same numbers, no error, and no option for later programs."""
+    import jax.numpy as jnp
+    monkeypatch.setattr(xla, "COMPILE_OPTIONS", {"xla_no_such_option_here": True})
+    monkeypatch.setattr(xla, "_options", None)
+    f = xla.jit(lambda x: x * 2 + 1)
+    assert f(jnp.arange(3.0)).tolist() == [1.0, 3.0, 5.0]
+    assert xla._options == {} and xla.compile_options() is None
+    # a Jit built with the options before the refusal is retried too
+    monkeypatch.setattr(xla, "_options", {"xla_no_such_option_here": True})
+    g = xla.jit(lambda x: x - 1)
+    g.jitted()
+    monkeypatch.setattr(xla, "_options", {})
+    assert g(jnp.arange(2.0)).tolist() == [-1.0, 0.0]
+
+
+def test_a_rollout_has_the_bits_of_the_default_code_generator():
+    """The older fusion code generator (COMPILE_OPTIONS) changes compile time, not a rollout's
+    numbers: every metric equal to the last bit to the same program under plain jax.jit."""
+    import jax
+    import numpy as np
+    from ukjax import sim
+    from ukjax.params import default_params
+    from ukjax.tune import _as_arrays
+    cfg, p = sim.Config(T=0.5, trajectory="square"), _as_arrays(default_params("square", t_s=0.2))
+    assert xla.compile_options() == xla.COMPILE_OPTIONS
+    ours = sim._rollout_jit(cfg, p)[0]
+    plain = jax.jit(sim._rollout_and_objective, static_argnums=0)(cfg, p)[0]
+    assert ours.keys() == plain.keys()
+    for k in ours:
+        np.testing.assert_array_equal(np.asarray(ours[k]), np.asarray(plain[k]), err_msg=k)
+
+
+def test_every_program_of_the_package_goes_through_xla_jit():
+    """No bare jax.jit in ukjax/ (outside xla.py and text) but the one jax.export traces through
+    (an export compiles nothing): each program ukjax compiles gets the compile options."""
+    import pathlib
+    import re
+    root = pathlib.Path(xla.__file__).parent
+    bare = [f"{p.relative_to(root)}:{i}" for p in root.rglob("*.py") if p.name != "xla.py"
+            for i, line in enumerate(p.read_text().splitlines(), 1)
+            if re.search(r"(?<!`)\bjax\.jit\(", line.split("#")[0]) and "jax.export.export(" not in line]
+    assert bare == []
+
+
+def test_inside_another_trace_it_is_a_plain_nested_jit():
+    """JAX refuses compile options on a nested jit: under a user's jit, vmap or grad, an xla.jit
+    function is traced into the caller's program."""
+    import jax
+    import jax.numpy as jnp
+    f = xla.jit(lambda x: jnp.sin(x) * 2)
+    x = jnp.arange(3.0)
+    assert jax.jit(lambda y: f(y) + 1)(x).tolist() == (f(x) + 1).tolist()
+    assert jax.vmap(f)(x).tolist() == f(x).tolist()
+    assert float(jax.grad(lambda y: f(y).sum())(x)[0]) == 2.0

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from . import xla
 from .params import PARAM_NAMES, Params
 from .metrics import FLAG_METRICS
 from .objective import objective
@@ -166,7 +167,7 @@ def make_runner(cfg: Config, swept: Sequence[str], chunk: Optional[int] = None,
 def _runner(cfg, swept, chunk, mesh, wrt, dtype):
     rows = chunk * mesh.size
     device_rows = max(chunk, MIN_DEVICE_ROWS)
-    fn = jax.jit(batched_fn(cfg, swept, wrt),
+    fn = xla.jit(batched_fn(cfg, swept, wrt),
                  in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec()),
                                NamedSharding(mesh, PartitionSpec("batch"))),
                  out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
@@ -251,7 +252,7 @@ def _outputs_to_host(out: dict) -> dict:
 @functools.lru_cache(maxsize=8)
 def _stacker(names: tuple) -> Callable:
     dtype = jnp.result_type(float)
-    return jax.jit(lambda d: jnp.stack([d[k].astype(dtype) for k in names]))
+    return xla.jit(lambda d: jnp.stack([d[k].astype(dtype) for k in names]))
 
 
 def run_batch(cfg: Config, base: Params, rows: Callable[[int, int], np.ndarray], n: int,

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import control, robot, sim
+from . import control, robot, sim, xla
 from . import trajectory as traj
 from .params import Params
 
@@ -113,7 +113,7 @@ def _rho_c_grid(p, con, n_theta, n_phase):
     return jnp.min(jax.vmap(at_theta)(thetas))
 
 
-_rho_c_jit = jax.jit(_rho_c_grid, static_argnums=(1, 2, 3))
+_rho_c_jit = xla.jit(_rho_c_grid, static_argnums=(1, 2, 3))
 
 
 def rho_c(p: Params, trajectory="circle", n_theta: int = N_THETA, n_phase: int = N_PHASE) -> float:
@@ -196,7 +196,7 @@ def _evaluate_impl(cfg, p, n_sigma, n_theta, n_phase):
     return pts
 
 
-_evaluate = jax.jit(_evaluate_impl, static_argnums=(0, 2, 3, 4))
+_evaluate = xla.jit(_evaluate_impl, static_argnums=(0, 2, 3, 4))
 
 
 # --- Theorem 1: the constants of eqs. (47)-(49) ---

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import xla
 from .objective import objective
 from .params import Params, default_params
 from .sim import Config, rollout
@@ -28,7 +29,7 @@ def evaluate_pid_grid(Kp, Ki, Kd, T=20.0, dt=1e-3, trajectory="circle", chunk=51
     cfg = Config(trajectory=trajectory, controller="pid", T=T, dt=dt)
     base = default_params(trajectory)
     axes = Params(*[0 if f in ("Kp", "Ki", "Kd") else None for f in Params._fields])
-    run = jax.jit(jax.vmap(lambda p: _with_objective(rollout(cfg, p)[0]), in_axes=(axes,)))
+    run = xla.jit(jax.vmap(lambda p: _with_objective(rollout(cfg, p)[0]), in_axes=(axes,)))
     n = len(Kp)
     out = []
     for s in range(0, n, chunk):

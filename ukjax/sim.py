@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import jax.numpy as jnp
 
-from . import control, integrate, loop, traces
+from . import control, integrate, loop, traces, xla
 from . import metrics as M
 from . import trajectory as traj
 from .metrics import METRIC_NAMES
@@ -280,7 +280,7 @@ def _rollout_and_objective(cfg: Config, p: Params):
     return dict(m, objective=objective(m)), rec
 
 
-_rollout_jit = jax.jit(_rollout_and_objective, static_argnums=0)
+_rollout_jit = xla.jit(_rollout_and_objective, static_argnums=0)
 
 
 class Result(NamedTuple):

@@ -5,7 +5,7 @@ but not Python's trace of the function that produces the program: for `ukjax tun
 (the train step's jacfwd through 20 000 RK4 steps, the nominal and held-out rollouts) costs
 more than the cache load. Here a jitted function's trace is exported once (jax.export, the
 StableHLO module with its argument and result structure) and kept in a file; a later run with
-the same key loads it and calls it through jit (``jax.jit(exported.call)``), so it skips the
+the same key loads it and calls it through jit (``xla.jit(exported.call)``, with ukjax.xla.COMPILE_OPTIONS), so it skips the
 trace, and its compile is a hit in the compilation cache. The program is the one the trace
 would produce, so every number is the same, bit for bit (tests/test_traces.py).
 
@@ -43,6 +43,8 @@ from typing import Callable, Optional, Protocol
 
 import jax
 import numpy as np
+
+from . import xla
 
 #: version of the file layout and key recipe (a change here is a new key)
 FORMAT = 1
@@ -159,7 +161,7 @@ def _load(blob: bytes, args: tuple):
         leaves, tree = jax.tree.flatten((args, {}))  # Exported keeps (args, kwargs)
         if exp.in_tree != tree or tuple(exp.in_avals) != tuple(jax.typeof(x) for x in leaves):
             return None
-        return jax.jit(exp.call)
+        return xla.jit(exp.call)
     except Exception:  # truncated or foreign: trace afresh
         return None
 
@@ -231,13 +233,13 @@ def _find(name: str, fn: Callable, static, args: tuple) -> Callable:
     f = None if blob is None else _load(blob, args)
     if f is None:
         try:
-            exp = jax.export.export(fn if hasattr(fn, "trace") else jax.jit(fn))(*args)
+            exp = jax.export.export(fn.jitted() if isinstance(fn, xla.Jit) else fn if hasattr(fn, "trace") else jax.jit(fn))(*args)
         except Exception:  # fn's own error (a bad argument) is raised when fn itself is called
             return fn
         blob = _dump(exp)
         if blob is not None:
             _store.write(entry, blob)
-        f = jax.jit(exp.call)
+        f = xla.jit(exp.call)
     return f
 
 

@@ -36,7 +36,7 @@ import optax
 
 from .objective import Weights, objective
 from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
-from . import traces
+from . import traces, xla
 from .sim import Config, check_run, rollout, simulate, with_hardware
 
 #: Gains each controller may tune, and the default selection (all but alpha0).
@@ -305,7 +305,7 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation, 
         updates, new_state = optimizer.update(jnp.where(finite, g, jnp.nan), opt_state, u)
         return optax.apply_updates(u, updates), new_state, loss, g, aux, finite
 
-    return jax.jit(step)
+    return xla.jit(step)
 
 
 class History(NamedTuple):
@@ -459,7 +459,7 @@ def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarr
 @functools.lru_cache(maxsize=16)
 def _grad_fn(cfg: Config, names: tuple):
     loss = objective_fn(cfg, names, batched=False)
-    return jax.jit(jax.grad(lambda th, pp: loss(th, pp)[0]))
+    return xla.jit(jax.grad(lambda th, pp: loss(th, pp)[0]))
 
 
 def evaluate_batch(cfg: Config, plants: Params) -> dict:
@@ -480,7 +480,7 @@ def _metrics_and_objective(cfg: Config, p: Params) -> dict:
 
 def _eval_fn(cfg: Config):
     if cfg not in _EVAL_CACHE:
-        _EVAL_CACHE[cfg] = jax.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
+        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
     return _EVAL_CACHE[cfg]
 
 

@@ -10,6 +10,14 @@ in one run (benchmarks/RESULTS.md, "Added by hand: issue 12"): one rollout 3-7x 
 about 3x, B = 256 about 2x, B >= 1024 1.0-1.5x; no batch size slower. Metrics agree with the
 kernel-by-kernel program to a few ulps (not bitwise: the loop's code is generated differently).
 
+ukjax also compiles its own programs with XLA:CPU's older fusion code generator
+(``COMPILE_OPTIONS``: ``xla_cpu_use_fusion_emitters=False``, a per-program compile option, so a
+jaxlib that no longer knows it costs nothing; ``jit`` below). The newer MLIR fusion emitters,
+this jaxlib's default, spend most of a compile generating the fused kernels (6.1 of 11 s for a
+small reverse-mode gradient); the older ones compile the same programs in 0.6-0.8x the time at
+the same speed (benchmarks/RESULTS.md, "issue 12, fourth round"). Rollouts come out bit for bit
+the same; reverse-mode gradients within an ulp.
+
 XLA reads XLA_FLAGS once, when JAX creates its first backend, so ``apply()`` only works before
 any array exists; ``import ukjax`` calls it (and so does the CLI, before it configures JAX). It
 leaves alone an XLA_FLAGS that already sets backend extra options, and does nothing when the
@@ -56,3 +64,69 @@ def apply(environ=os.environ) -> bool:
 def active(environ=os.environ) -> bool:
     """Whether XLA_FLAGS holds FLAG (what a process reports in benchmarks and meta.json)."""
     return FLAG in environ.get("XLA_FLAGS", "").split()
+
+
+#: compile options for every program ukjax compiles itself (module docstring)
+COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+#: what XLA says of an option it does not know (a jaxlib before or after the option's time)
+REFUSED = "No such compile option"
+_options: dict | None = None  # resolved at the first compile; {} where they do not apply
+
+
+def compile_options(environ=os.environ) -> dict | None:
+    """COMPILE_OPTIONS where they apply, else None: JAX's default backend is the CPU (a GPU's
+    programs are compiled as JAX compiles them), UKJAX_XLA_DEFAULTS is not off, and this jaxlib
+    has not refused them. Asks JAX for its backend, so call it when a program is about to run."""
+    global _options
+    if _options is None:
+        import jax
+        on = environ.get("UKJAX_XLA_DEFAULTS", "").strip().lower() not in OFF
+        _options = dict(COMPILE_OPTIONS) if on and jax.default_backend() == "cpu" else {}
+    return dict(_options) or None
+
+
+class Jit:
+    """``jax.jit(fn, compiler_options=compile_options(), **kw)``, built at its first use, so a
+    module can define its jitted functions at import without starting JAX's backend. Anything
+    else (``lower``, ``trace``, ``_cache_size``) is the jitted function's own. Called inside
+    another trace, it is a plain nested jax.jit (JAX takes compile options at the top only). If XLA refuses
+    the options (REFUSED), they are dropped for the rest of the process and the call is retried
+    without them: the same program, compiled as JAX compiles it."""
+
+    def __init__(self, fn, kw):
+        self._fn, self._kw, self._jitted, self._options, self._nested = fn, kw, None, None, None
+
+    def jitted(self):
+        if self._jitted is None:
+            import jax
+            self._options = compile_options()
+            self._jitted = jax.jit(self._fn, compiler_options=self._options, **self._kw)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        import jax
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs))):
+            # inside another trace (a user's jit, jax.export): JAX refuses compile options on
+            # a nested jit, and the outer program is compiled as its caller says anyway
+            if self._nested is None:
+                self._nested = jax.jit(self._fn, **self._kw)
+            return self._nested(*args, **kwargs)
+        try:
+            return self.jitted()(*args, **kwargs)
+        except Exception as e:
+            if not (self._options and REFUSED in str(e)):
+                raise
+        global _options
+        _options = {}
+        self._jitted = None
+        return self.jitted()(*args, **kwargs)
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name in ("_fn", "_kw", "_jitted", "_options", "_nested"):
+            raise AttributeError(name)
+        return getattr(self.jitted(), name)
+
+
+def jit(fn, **kw):
+    """jax.jit for ukjax's own programs: the same, with COMPILE_OPTIONS where they apply."""
+    return Jit(fn, kw)

@@ -139,7 +139,7 @@ class UkjaxImpl:
         nominal plant for B = 1): forward, or value_and_grad w.r.t. GRAD_PARAMS (remat chunks)."""
         import numpy as np
         jax, jnp = self.jax, self.jax.numpy
-        from ukjax import Config, Params, tune
+        from ukjax import Config, Params, tune, xla
         B, what = int(job["B"]), job["what"]
         remat = int(job.get("remat", 0)) if what in ("grad", "grad_pp") else 0
         cfg = Config(T=float(job["T"]), dt=float(job.get("dt", 1e-3)), remat_every=remat)
@@ -154,11 +154,11 @@ class UkjaxImpl:
             data = as_arrays(base, dtype)
         theta = jnp.asarray([getattr(base, k) for k in GRAD_PARAMS], dtype)
         if what == "grad":
-            fn = jax.jit(jax.value_and_grad(loss, has_aux=True))
+            fn = xla.jit(jax.value_and_grad(loss, has_aux=True))
         elif what == "jacfwd":  # forward mode: one tangent per parameter, no residuals stored
-            fn = jax.jit(lambda th, d: ((loss(th, d)[0], None), jax.jacfwd(lambda x: loss(x, d)[0])(th)))
+            fn = xla.jit(lambda th, d: ((loss(th, d)[0], None), jax.jacfwd(lambda x: loss(x, d)[0])(th)))
         else:  # forward, or grad_pp (whose loss returns its own gradient)
-            fn = jax.jit(loss)
+            fn = xla.jit(loss)
         t0 = time.perf_counter()
         fn.lower(theta, data).compile()
         compile_s = time.perf_counter() - t0
