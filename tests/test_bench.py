@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ukjax import xla
 from ukjax import bench
 from ukjax.bench import peers
 from ukjax.objective import objective
@@ -37,7 +38,7 @@ def _ukjax(params, n, T=T, dt=1e-3):
     cfg = Config(T=T, dt=dt)
     axes = Params(*(0 if np.ndim(params[f]) else None for f in Params._fields))
     p = Params(*(jnp.asarray(params[f], jnp.float64) for f in Params._fields))
-    out = jax.jit(jax.vmap(lambda q: rollout(cfg, q)[0], in_axes=(axes,)))(p)
+    out = xla.jit(jax.vmap(lambda q: rollout(cfg, q)[0], in_axes=(axes,)))(p)
     out = {k: np.asarray(v) for k, v in out.items()}
     out["objective"] = np.asarray(objective(out))  # J is computed from the metrics, outside the rollout
     return out

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from ukjax import xla
 from ukjax import bounds, default_params
 from ukjax import trajectory as traj
 from ukjax.params import Params
@@ -291,19 +292,19 @@ def test_empirical_alpha_and_v_dot_against_finite_differences(certified):
     alpha = b["assumption_4"]["alpha"]
     rc = b["assumption_3"]["rho_c"]
     cfg = sim.Config(T=3.0, dt=1e-3, record_every=1)
-    _, rec = jax.jit(sim.rollout, static_argnums=0)(cfg, _arr(p))
+    _, rec = xla.jit(sim.rollout, static_argnums=0)(cfg, _arr(p))
     t, q, v, a = (np.asarray(x) for x in (rec.t, rec.q, rec.q_dot, rec.alpha))
     pa = _arr(p)
     con = traj.get("circle")
     masses = p.m + p.dm * np.array([-1.0, 1.0])  # the norm is convex in 1/mass: extremes suffice
-    lhs_fn = jax.jit(lambda tt, qq, vv, mm: jnp.linalg.norm(bounds.eq23_vector(pa, con, tt, qq, vv, mm)))
+    lhs_fn = xla.jit(lambda tt, qq, vv, mm: jnp.linalg.norm(bounds.eq23_vector(pa, con, tt, qq, vv, mm)))
     idx = np.unique(np.r_[0, np.linspace(0, len(t) - 1, 25).astype(int)])
     ratios = [max(float(lhs_fn(t[i], q[i], v[i], m)) for m in masses) / (1 + rc) / (np.linalg.norm(v[i]) + 1) ** 2
               for i in idx]
     assert max(ratios) <= alpha * (1 + 1e-12)
     assert b["assumption_4"]["t_of_max"] == 0.0 and ratios[0] == pytest.approx(alpha, rel=1e-10)
     # V of eq. (30) along the record, central differences (one state at a time, jitted)
-    ud_fn = jax.jit(lambda tt, qq, vv, aa: bounds.upsilon_dot(pa, con, tt, qq, vv, aa)[:2])
+    ud_fn = xla.jit(lambda tt, qq, vv, aa: bounds.upsilon_dot(pa, con, tt, qq, vv, aa)[:2])
     n = 300
     ups, ups_d = (np.stack(x) for x in zip(*[[np.asarray(y) for y in ud_fn(t[i], q[i], v[i], a[i])]
                                               for i in range(n)]))

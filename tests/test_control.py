@@ -4,6 +4,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from ukjax import xla
 from ukjax import control, robot, trajectory as traj
 from ukjax.numerics import safe_norm
 from ukjax.params import default_params
@@ -70,7 +71,7 @@ def test_lyapunov_identities_36_38():
 def test_constraint_held_over_time_on_nominal_plant():
     """Start on the path with the path's velocity, no uncertainty: the error stays ~0."""
     p = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0)
-    m, _ = jax.jit(rollout, static_argnums=0)(Config(T=3.0), p)
+    m, _ = xla.jit(rollout, static_argnums=0)(Config(T=3.0), p)
     assert float(m["e_max"]) < 1e-10 and float(m["e_rms"]) < 1e-10
 
 
@@ -78,7 +79,7 @@ def test_nonholonomic_constraint_obeyed():
     """Unicycle: ARC drives the lateral velocity V_y = -sin(th) X_dot + cos(th) Y_dot to 0."""
     p = default_params("unicycle", vy0=0.05, dm=0.5)
     cfg = Config(trajectory="unicycle", T=3.0, record_every=10)
-    _, rec = jax.jit(rollout, static_argnums=0)(cfg, p)
+    _, rec = xla.jit(rollout, static_argnums=0)(cfg, p)
     th, qd = np.asarray(rec.q[:, 2]), np.asarray(rec.q_dot)
     vy = -np.sin(th) * qd[:, 0] + np.cos(th) * qd[:, 1]
     vx = np.cos(th) * qd[:, 0] + np.sin(th) * qd[:, 1]
@@ -148,7 +149,7 @@ def test_general_and_planar_rollouts_agree():
     """The whole closed loop with the general geometry equals the planar fast path."""
     p = default_params("circle", t_s=0.5)
     con = traj.get("circle")
-    run = jax.jit(rollout, static_argnums=0)
+    run = xla.jit(rollout, static_argnums=0)
     a, _ = run(Config(trajectory=con, T=1.0), p)
     b, _ = run(Config(trajectory=_general(con), T=1.0), p)
     for k in a:

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from ukjax import control, tune
+from ukjax import control, tune, xla
 from ukjax.objective import objective
 from ukjax.params import ARC_GAINS, PID_GAINS, default_params
 from ukjax.sim import Config, rollout
@@ -25,7 +25,7 @@ def _grad_and_cd(cfg, p0, names, rel=1e-4):
     names = tuple(names)
     loss = tune.objective_fn(cfg, names, batched=False)
     theta = jnp.asarray([getattr(p0, n) for n in names])
-    g = np.asarray(jax.jit(jax.grad(lambda th, p: loss(th, p)[0]))(theta, tune._as_arrays(p0)))
+    g = np.asarray(xla.jit(jax.grad(lambda th, p: loss(th, p)[0]))(theta, tune._as_arrays(p0)))
     # forward rollouts of every +-h perturbation in one vmapped call (no checkpointing: the
     # values do not depend on it)
     fcfg = Config(trajectory=cfg.trajectory, controller=cfg.controller, T=cfg.T, dt=cfg.dt)
@@ -34,7 +34,7 @@ def _grad_and_cd(cfg, p0, names, rel=1e-4):
     for i in range(len(names)):
         pert[2 * i, i] += h[i]
         pert[2 * i + 1, i] -= h[i]
-    J = jax.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(p0, names, th))[0])))(jnp.asarray(pert))
+    J = xla.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(p0, names, th))[0])))(jnp.asarray(pert))
     J = np.asarray(J)
     cd = (J[0::2] - J[1::2]) / (2 * h)
     return g, cd
@@ -67,14 +67,21 @@ def test_finite_and_correct_at_zero_error():
     at t = 0 (||.|| at zero in tau3, the adaptive law and the metrics). Gradients stay finite.
     ARC then applies tau1 alone (tau2 = tau3 = 0 when Upsilon = 0), so J does not depend on its
     gains: both the gradient and the central differences must be ~0 (roundoff). PID has no
-    feedforward, its error grows at once and its gradients match central differences closely."""
+    feedforward: test_pid_correct_at_zero_error (slow)."""
     p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0, t_s=0.2)
     cfg = Config(T=0.5, remat_every=100)
-    m, _ = jax.jit(rollout, static_argnums=0)(cfg, p0)
+    m, _ = xla.jit(rollout, static_argnums=0)(cfg, p0)
     assert float(m["e_rms"]) < 1e-10  # roundoff only
     g, cd = _grad_and_cd(cfg, p0, ARC_GAINS)
     _check(g, cd, ARC_GAINS, atol=1e-4)
     assert np.max(np.abs(g)) < 1e-4
+
+
+@pytest.mark.slow  # PID's gradients against central differences: also test_reverse_mode_...[pid-circle]
+def test_pid_correct_at_zero_error():
+    """The start of test_finite_and_correct_at_zero_error, for PID: it has no feedforward, its
+    error grows at once and its gradients match central differences closely."""
+    p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0, t_s=0.2)
     gp, cdp = _grad_and_cd(Config(T=0.5, controller="pid", remat_every=100), p0, PID_GAINS)
     assert np.min(np.abs(cdp)) > 1e-3
     _check(gp, cdp, PID_GAINS)
@@ -103,7 +110,7 @@ def test_gradient_across_the_eps_boundary_layer():
     cfg = Config(T=1.0, remat_every=200)
     base = default_params("circle", t_s=0.5)
     rec_cfg = Config(T=1.0, record_every=25)
-    run = jax.jit(jax.vmap(lambda e: rollout(rec_cfg, base._replace(eps=e))[1]))
+    run = xla.jit(jax.vmap(lambda e: rollout(rec_cfg, base._replace(eps=e))[1]))
     recs = jax.device_get(run(jnp.asarray(eps)))
     for i, e in enumerate(eps):
         rec = type(recs)(*(leaf[i] for leaf in recs))
@@ -112,33 +119,16 @@ def test_gradient_across_the_eps_boundary_layer():
     names = ARC_GAINS
     loss = tune.objective_fn(cfg, names, batched=False)
     thetas = np.array([[e if n == "eps" else getattr(base, n) for n in names] for e in eps])
-    grad = jax.jit(jax.vmap(jax.grad(lambda th: loss(th, tune._as_arrays(base))[0])))
+    grad = xla.jit(jax.vmap(jax.grad(lambda th: loss(th, tune._as_arrays(base))[0])))
     g = np.asarray(grad(jnp.asarray(thetas)))
     fcfg = Config(T=1.0)
-    J = jax.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(base, names, th))[0])))
+    J = xla.jit(jax.vmap(lambda th: objective(rollout(fcfg, tune.with_gains(base, names, th))[0])))
     h = 1e-4 * np.abs(thetas)
     for i in range(len(eps)):
         pert = np.concatenate([thetas[i] + np.diag(h[i]), thetas[i] - np.diag(h[i])])
         Jp = np.asarray(J(jnp.asarray(pert)))
         cd = (Jp[: len(names)] - Jp[len(names):]) / (2 * h[i])
         _check(g[i], cd, names, rtol=3e-5 if eps[i] < 1e-2 else 2e-3)
-
-
-def test_batched_gradient_is_mean_of_per_plant_gradients():
-    """grad of the vmapped mean objective equals the mean of per-plant gradients (a loop)."""
-    cfg = Config(T=0.3, remat_every=50)
-    base = default_params("circle", t_s=0.1)
-    plants = tune.sample_plants(jax.random.PRNGKey(3), base, 3)
-    names = ("k_c", "k_a", "Omega")
-    loss = tune.objective_fn(cfg, names, batched=True, flavour="mean")
-    theta = jnp.asarray([getattr(base, n) for n in names])
-    g = np.asarray(jax.jit(jax.grad(lambda th, p: loss(th, p)[0]))(theta, tune._as_arrays(plants)))
-    one = jax.jit(jax.grad(lambda th, p: tune.objective_fn(cfg, names, batched=False)(th, p)[0]))
-    per = []
-    for i in range(3):
-        p = base._replace(**{f: float(getattr(plants, f)[i]) for f in tune.SAMPLED})
-        per.append(np.asarray(one(theta, tune._as_arrays(p))))
-    np.testing.assert_allclose(g, np.mean(per, axis=0), rtol=1e-10)
 
 
 def test_forward_mode_train_step_equals_reverse_mode():
@@ -157,19 +147,21 @@ def test_forward_mode_train_step_equals_reverse_mode():
 def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
     """One plant of a batch of three starts 29 m off the path: the loop blows up between
     t = 0.01 s and 0.05 s (measured) and the rollout is flagged diverged. The mean loss and its
-    reverse-mode gradient equal those of the batch without it, the gradient is finite, and the
-    aux counts it. (The other flavours mask the same way: test_tune's reduce_batch tests.)"""
+    reverse-mode gradient equal the mean of the other two plants' own (one-plant programs, a
+    loop), the gradient is finite, and the aux counts it. (The other flavours mask the same way: test_tune's reduce_batch tests.)"""
     cfg = Config(T=0.3, remat_every=100)
     base = default_params("circle", t_s=0.1)
     plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(4), base, 3))
     plants = plants._replace(x0=plants.x0.at[1].set(30.0))
-    two = plants._replace(**{f: getattr(plants, f)[jnp.asarray([0, 2])] for f in tune.SAMPLED})
     names = ("k_c", "k_a", "Omega", "eps")
     theta = jnp.asarray([getattr(base, n) for n in names])
-    vg = jax.jit(jax.value_and_grad(tune.objective_fn(cfg, names, batched=True), has_aux=True))
+    vg = xla.jit(jax.value_and_grad(tune.objective_fn(cfg, names, batched=True), has_aux=True))
     (v3, n3), g3 = vg(theta, plants)
-    (v2, n2), g2 = vg(theta, two)
-    assert int(n3) == 1 and int(n2) == 0  # the runaway diverged, the others did not
+    assert int(n3) == 1  # the runaway diverged
     assert np.all(np.isfinite(np.asarray(g3)))
-    assert float(v3) == pytest.approx(float(v2), rel=1e-12)
-    np.testing.assert_allclose(np.asarray(g3), np.asarray(g2), rtol=1e-10)
+    # the mean over the two others, each taken alone (a loop of one-plant programs)
+    one = xla.jit(jax.value_and_grad(lambda th, p: tune.objective_fn(cfg, names, batched=False)(th, p)[0]))
+    per = [one(theta, tune._as_arrays(base._replace(**{f: float(getattr(plants, f)[i]) for f in tune.SAMPLED})))
+           for i in (0, 2)]
+    assert float(v3) == pytest.approx(np.mean([float(v) for v, _ in per]), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g3), np.mean([np.asarray(g) for _, g in per], axis=0), rtol=1e-10)

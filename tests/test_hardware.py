@@ -8,12 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ukjax import xla
 from ukjax import actuator, sim
 from ukjax.objective import objective
 from ukjax.params import default_params
 from ukjax.sim import Config, rollout, simulate
 
-run = jax.jit(rollout, static_argnums=0)
+run = xla.jit(rollout, static_argnums=0)
 
 
 def _m(cfg, p):
@@ -74,8 +75,8 @@ def test_noise_is_seeded_and_zero_noise_is_the_noiseless_run():
     assert a["e_ss_rms"] != c["e_ss_rms"] and a["e_ss_rms"] != quiet["e_ss_rms"]
     # the global rollout index keys the noise too (resumed or re-chunked sweeps draw the same)
     cfg_n = sim.with_hardware(cfg, p)
-    m1, _ = jax.jit(rollout, static_argnums=0)(cfg_n, p, 7)
-    m2, _ = jax.jit(rollout, static_argnums=0)(cfg_n, p, 8)
+    m1, _ = xla.jit(rollout, static_argnums=0)(cfg_n, p, 7)
+    m2, _ = xla.jit(rollout, static_argnums=0)(cfg_n, p, 8)
     assert float(m1["e_ss_rms"]) != float(m2["e_ss_rms"])
 
 
@@ -136,8 +137,8 @@ def test_sampled_gradients_match_central_differences(controller, names):
         m, _ = rollout(cfg, p0._replace(**{n: x[i] for i, n in enumerate(names)}))
         return objective(m)
 
-    g = np.asarray(jax.jit(jax.grad(J))(x0))
-    Jj = jax.jit(J)
+    g = np.asarray(xla.jit(jax.grad(J))(x0))
+    Jj = xla.jit(J)
     for i in range(len(names)):
         h = 1e-5 * float(x0[i])
         e = jnp.zeros_like(x0).at[i].set(h)

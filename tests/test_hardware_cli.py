@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+from ukjax import xla
 from ukjax import sweep as core
 from ukjax.app import sweep as app_sweep
 from ukjax.cli import main
@@ -245,7 +246,7 @@ NOISE = dict(noise_q=1e-4, noise_v=1e-3)
 def noisy():
     cfg = Config(T=0.5, control_period=0.002)
     p = default_params("circle", t_s=0.25, **NOISE)
-    run = jax.jit(lambda c, p, i: rollout(c, p, i)[0], static_argnums=0)
+    run = xla.jit(lambda c, p, i: rollout(c, p, i)[0], static_argnums=0)
     return cfg, p, run
 
 

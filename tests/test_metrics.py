@@ -3,6 +3,7 @@ import jax
 import numpy as np
 import pytest
 
+from ukjax import xla
 from ukjax import rollout
 from ukjax.params import default_params
 from ukjax.sim import Config
@@ -23,7 +24,7 @@ def _from_record(t, en, band, T):
 def test_settling_metrics_match_the_recorded_error(controller, band):
     cfg = Config(T=3.0, controller=controller, record_every=1)
     p = default_params("circle", settle_band=band)
-    m, rec = jax.jit(rollout, static_argnums=0)(cfg, p)
+    m, rec = xla.jit(rollout, static_argnums=0)(cfg, p)
     t, e = np.asarray(rec.t), np.asarray(rec.e)
     en = np.hypot(e[0], e[1]) if e.shape[0] == 2 else np.hypot(e[:, 0], e[:, 1])
     ts, ov, settled = _from_record(t, en, band, 3.0)

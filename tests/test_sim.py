@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from ukjax import xla
 from ukjax import sim
 from ukjax.objective import objective
 from ukjax.params import DEFAULT_DT, Params, default_params, PARAM_NAMES
@@ -15,7 +16,7 @@ from ukjax.sim import Config, rollout, simulate
 from reference import reference_rollout
 
 KEYS = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max", "U_A_rms", "U_B_rms", "U_C_rms", "alpha_max")
-run = jax.jit(rollout, static_argnums=0)
+run = xla.jit(rollout, static_argnums=0)
 
 
 def _metrics(cfg, p):
@@ -61,7 +62,7 @@ def test_vmap_equals_loop_and_no_recompile():
     base = default_params("circle", t_s=0.2)
     ks = jnp.array([0.5, 2.0, 6.0])
     axes = Params(*[0 if f == "k_a" else None for f in PARAM_NAMES])
-    batched = jax.jit(jax.vmap(lambda p: rollout(cfg, p)[0], in_axes=(axes,)))(base._replace(k_a=ks))
+    batched = xla.jit(jax.vmap(lambda p: rollout(cfg, p)[0], in_axes=(axes,)))(base._replace(k_a=ks))
     for i, k in enumerate(ks):
         single = _metrics(cfg, base._replace(k_a=float(k)))
         for name in KEYS:
@@ -95,8 +96,8 @@ def test_gradients_match_central_differences():
         m, _ = rollout(cfg, p)
         return jnp.stack([m[k] for k in KEYS])
 
-    jac = np.asarray(jax.jit(jax.jacfwd(metrics_vec))(x0))
-    f = jax.jit(metrics_vec)
+    jac = np.asarray(xla.jit(jax.jacfwd(metrics_vec))(x0))
+    f = xla.jit(metrics_vec)
     for i, name in enumerate(GRAD_FIELDS):
         h = 1e-6 * max(1.0, abs(float(x0[i])))
         e = jnp.zeros_like(x0).at[i].set(h)
@@ -107,6 +108,7 @@ def test_gradients_match_central_differences():
         assert not bad.any(), f"{name}: {[KEYS[j] for j in np.where(bad)[0]]} jac={jac[bad, i]} cd={cd[bad]}"
 
 
+@pytest.mark.slow  # also test_gradients.test_finite_and_correct_at_zero_error, against central differences
 def test_reverse_mode_finite_at_zero_error():
     """Start exactly on the path with no uncertainty: Upsilon = 0, e = 0; gradients stay finite."""
     p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0)
@@ -117,7 +119,7 @@ def test_reverse_mode_finite_at_zero_error():
         m, _ = rollout(cfg, p)
         return objective(m) + m["e_max"] + m["e_ss_rms"]
 
-    g = jax.jit(jax.grad(loss))(jnp.array([8.0, 1e-3, 2.0, 0.1, 4.0]))
+    g = xla.jit(jax.grad(loss))(jnp.array([8.0, 1e-3, 2.0, 0.1, 4.0]))
     assert np.all(np.isfinite(np.asarray(g)))
     m, _ = run(cfg, p0)
     assert float(m["e_max"]) == 0.0 or float(m["e_max"]) < 1e-12

@@ -5,6 +5,7 @@ import numpy as np
 
 import pytest
 
+from ukjax import xla
 from ukjax.numerics import sincos, sincos_fused
 
 
@@ -13,7 +14,7 @@ def test_values_match_libm(sincos):
     rng = np.random.default_rng(0)
     x = np.concatenate([np.linspace(-20.0, 20.0, 40001), rng.uniform(-1e6, 1e6, 20000),
                         np.pi / 4 * np.arange(-16, 17), [0.0, -0.0, 1e-300, 5e-324, -1e-8]])
-    s, c = jax.jit(sincos)(x)
+    s, c = xla.jit(sincos)(x)
     # absolute error within 2 ulp of 1 (|sin|, |cos| <= 1); relative near zero for small x
     np.testing.assert_allclose(np.asarray(s), np.sin(x), rtol=0, atol=4.5e-16)
     np.testing.assert_allclose(np.asarray(c), np.cos(x), rtol=0, atol=4.5e-16)
@@ -46,8 +47,8 @@ def test_computed_once_is_exact_and_keeps_gradients():
     value, keeps NaN and inf where they are, and differentiates as the identity."""
     from ukjax.numerics import computed_once
     x = jnp.array([-3.0, -0.0, 0.0, 1e-300, 2.5, 1e300, jnp.inf, jnp.nan])
-    s, c = jax.jit(lambda v: computed_once(sincos_fused(v), v))(x)
-    s0, c0 = jax.jit(sincos_fused)(x)
+    s, c = xla.jit(lambda v: computed_once(sincos_fused(v), v))(x)
+    s0, c0 = xla.jit(sincos_fused)(x)
     np.testing.assert_array_equal(np.asarray(s), np.asarray(s0))  # bitwise, NaN where they are
     np.testing.assert_array_equal(np.asarray(c), np.asarray(c0))
     y = jnp.array([-2.0, 0.5, 7.0])
@@ -66,8 +67,8 @@ def test_few_swept_fields_give_the_per_rollout_numbers():
     axes = Params(*(0 if f in ("k_a", "k_b") else None for f in PARAM_NAMES))
     for cfg in (Config(T=0.2, dt=1e-3, control_period=2e-3, delay=1, sensor_noise=True, voltage_limit=True),):
         p = Params(*(jnp.asarray(v, jnp.float64) for v in base))._replace(k_a=jnp.asarray(ka), k_b=jnp.asarray(kb))
-        batched = jax.jit(jax.vmap(lambda q, i: rollout(cfg, q, i)[0], in_axes=(axes, 0)))(p, jnp.arange(3))
-        one = jax.jit(lambda q, i: rollout(cfg, q, i)[0])
+        batched = xla.jit(jax.vmap(lambda q, i: rollout(cfg, q, i)[0], in_axes=(axes, 0)))(p, jnp.arange(3))
+        one = xla.jit(lambda q, i: rollout(cfg, q, i)[0])
         for i in range(3):
             m = one(base._replace(k_a=float(ka[i]), k_b=float(kb[i])), i)
             for k, v in m.items():

@@ -67,9 +67,10 @@ def test_gains_file_for_the_other_controller(tmp_path, capsys):
 def test_gains_file_controller_is_used_without_controller(tmp_path, capsys):
     """controller=None (no --controller): the gains file's controller, here pid, is tuned."""
     f = tmp_path / "g.json"
-    f.write_text(json.dumps({"controller": "pid", "params": {"Kp": 100.0, "t_s": 0.2}}))
+    # T and t_s as in test_steps_0_summary_...: the same programs, compiled once (one worker per file)
+    f.write_text(json.dumps({"controller": "pid", "params": {"Kp": 100.0, "t_s": 0.3}}))
     out = tmp_path / "o"
-    assert app_tune.run(str(out), controller=None, gains=str(f), T=0.3, steps=0) is None
+    assert app_tune.run(str(out), controller=None, gains=str(f), T=0.6, steps=0) is None
     run = _load(str(out), "run.json")
     assert run["controller"] == "pid" and run["tuned"] == list(PID_GAINS) and run["start"]["Kp"] == 100.0
     assert _load(str(out), "gains.json")["controller"] == "pid"
@@ -347,7 +348,8 @@ def test_huge_learning_rate_stays_finite_and_writes_nothing(tmp_path, capsys):
     out = str(tmp_path / "lr")
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        code = app_tune.run(out, T=0.3, set=["t_s=0.1"], params="k_c,k_a", steps=2, lr=1e9)
+        # the settings of test_nothing_tuned_...: the same train step, compiled once
+        code = app_tune.run(out, T=0.3, set=["t_s=0.1"], params="k_c", steps=2, lr=1e9)
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and "no gains were written" in err[0], err
     assert not os.path.exists(os.path.join(out, "gains.json"))
