@@ -14,7 +14,7 @@ ukjax also compiles its own programs with XLA:CPU's older fusion code generator
 (``COMPILE_OPTIONS``: ``xla_cpu_use_fusion_emitters=False``, a per-program compile option, so a
 jaxlib that no longer knows it costs nothing; ``jit`` below). The newer MLIR fusion emitters,
 this jaxlib's default, spend most of a compile generating the fused kernels (6.1 of 11 s for a
-small reverse-mode gradient); the older ones compile the same programs in 0.6-0.8x the time at
+small reverse-mode gradient); the older ones compile the same programs in 0.5-0.8x the time at
 the same speed (benchmarks/RESULTS.md, "issue 12, fourth round"). Rollouts come out bit for bit
 the same; reverse-mode gradients within an ulp.
 
