@@ -1,4 +1,4 @@
-"""XLA:CPU settings ukjax applies before JAX starts (issue 12: small batches and gradients).
+"""XLA:CPU settings of ukjax (issue 12): one before JAX starts, one on each program it compiles.
 
 XLA:CPU runs a while loop (our ``lax.scan`` over time) as a sequence of separately dispatched
 kernels, about 64 per RK4 step, unless the loop is "small": then SmallWhileLoopHoistingPass
@@ -89,9 +89,9 @@ class Jit:
     """``jax.jit(fn, compiler_options=compile_options(), **kw)``, built at its first use, so a
     module can define its jitted functions at import without starting JAX's backend. Anything
     else (``lower``, ``trace``, ``_cache_size``) is the jitted function's own. Called inside
-    another trace, it is a plain nested jax.jit (JAX takes compile options at the top only). If XLA refuses
-    the options (REFUSED), they are dropped for the rest of the process and the call is retried
-    without them: the same program, compiled as JAX compiles it."""
+    another trace, it is a plain nested jax.jit (JAX takes compile options at the top only). If
+    XLA refuses the options (REFUSED), they are dropped for the rest of the process and the call
+    is retried without them: the same program, compiled as JAX compiles it."""
 
     def __init__(self, fn, kw):
         self._fn, self._kw, self._jitted, self._options, self._nested = fn, kw, None, None, None
