@@ -5,9 +5,10 @@ but not Python's trace of the function that produces the program: for `ukjax tun
 (the train step's jacfwd through 20 000 RK4 steps, the nominal and held-out rollouts) costs
 more than the cache load. Here a jitted function's trace is exported once (jax.export, the
 StableHLO module with its argument and result structure) and kept in a file; a later run with
-the same key loads it and calls it through jit (``xla.jit(exported.call)``, with ukjax.xla.COMPILE_OPTIONS), so it skips the
-trace, and its compile is a hit in the compilation cache. The program is the one the trace
-would produce, so every number is the same, bit for bit (tests/test_traces.py).
+the same key loads it and calls it through jit (``xla.jit(exported.call)``, with
+ukjax.xla.COMPILE_OPTIONS), so it skips the trace, and its compile is a hit in the compilation
+cache. The program is the one the trace would produce, so every number is the same, bit for bit
+(tests/test_traces.py).
 
 The key of a kept trace is a SHA-256 of everything the trace can depend on:
 - the source of every module of the installed ukjax package (any edit is a new key);
@@ -233,7 +234,7 @@ def _find(name: str, fn: Callable, static, args: tuple) -> Callable:
     f = None if blob is None else _load(blob, args)
     if f is None:
         try:
-            exp = jax.export.export(fn.jitted() if isinstance(fn, xla.Jit) else fn if hasattr(fn, "trace") else jax.jit(fn))(*args)
+            exp = jax.export.export(_as_jitted(fn))(*args)
         except Exception:  # fn's own error (a bad argument) is raised when fn itself is called
             return fn
         blob = _dump(exp)
@@ -241,6 +242,13 @@ def _find(name: str, fn: Callable, static, args: tuple) -> Callable:
             _store.write(entry, blob)
         f = xla.jit(exp.call)
     return f
+
+
+def _as_jitted(fn: Callable):
+    """What jax.export takes (a jax.jit function): fn's own, else fn jitted here."""
+    if hasattr(fn, "trace") and not isinstance(fn, xla.Jit):
+        return fn
+    return (fn if isinstance(fn, xla.Jit) else xla.jit(fn)).jitted()
 
 
 def cached(name: str, fn: Callable, static=()) -> Callable:
