@@ -8,7 +8,7 @@ before timing), each job's minimum over ``rounds`` passes, the jobs alternating 
   forward   the tuning loss alone (tune.objective_fn, mean over the plants), jitted;
   forward-mode / reverse-mode   one whole train step of tune.make_train_step (loss, gradient
             w.r.t. the 6 default ARC gains, optax update), forward mode (jax.jacfwd, no
-            checkpoints) or reverse mode (jax.checkpoint around REMAT_EVERY-step chunks).
+            checkpoints) or reverse mode (jax.checkpoint around every step, and chunks: tune.remat_steps).
 `tune --grad auto` picks forward mode for the nominal plant and reverse mode for a batch
 (tune.grad_mode). Circle, ARC, RK4 at dt = 1 ms, float64. Also records the process's peak RSS
 after each size (it only grows, so it is the peak of everything so far) and whether ukjax's
@@ -64,7 +64,7 @@ def main(argv=None):
         jobs = {"forward": (jax.jit(lambda th, p: loss_f(th, p)[0]), (theta, data))}
         mesh = tune._batch_mesh(B) if batched else None
         for mode in ("forward", "reverse"):
-            step = tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, mode), names, batched),
+            step = tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, mode, B), names, batched),
                                         tune.make_optimizer(0.05), mode)
             if mesh is not None:
                 step = tune._replicated_step(step, mesh)

@@ -4,7 +4,7 @@
 
 tune.py's loss (the default objective) with respect to the ARC gains Omega, k_c, eps, k_a, k_b,
 lam, as `ukjax tune` takes it: reverse mode (value_and_grad through checkpointed chunks of
-tune.REMAT_EVERY steps, the default for --robust) and forward mode (jacfwd, one tangent per gain,
+tune.remat_steps, the default for --robust) and forward mode (jacfwd, one tangent per gain,
 the default for the nominal plant), each against the forward pass of the same loop. B = 1 is the
 nominal plant; B > 1 plants from tune.sample_plants on all host devices, as `tune --robust B`.
 Compile excluded (lower().compile() first); the variants alternate, medians of the rounds.
@@ -50,7 +50,7 @@ def main(argv=None):
     fns = {}
     for name, (cfg, p) in loops.items():
         cfg = with_hardware(cfg, p)
-        rcfg = dataclasses.replace(cfg, remat_every=tune.REMAT_EVERY)
+        rcfg = tune._remat_cfg(cfg, "reverse", a.B)
         if a.B > 1:
             data = shard_plants(tune, as_arrays(tune.sample_plants(jax.random.PRNGKey(0), p, a.B), dtype))
         else:

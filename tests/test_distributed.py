@@ -103,7 +103,7 @@ res = tune.tune(*TUNE_ARGS)
 if jax.process_index() == 0:
     json.dump({"theta": res.theta.tolist(), "objective": res.history.objective.tolist()}, open(sys.argv[1], "w"))
 """
-TUNE_ARGS = """(Config(trajectory="circle", controller="pid", T=0.2, dt=1e-3, remat_every=tune.REMAT_EVERY),
+TUNE_ARGS = """(Config(trajectory="circle", controller="pid", T=0.2, dt=1e-3, remat_every=20),
  default_params("circle", t_s=0.1), tune.DEFAULT_TUNED["pid"], 2, 0.05,
  tune.sample_plants(jax.random.PRNGKey(5), default_params("circle", t_s=0.1), 2), "mean")"""
 

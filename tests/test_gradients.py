@@ -165,3 +165,31 @@ def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
            for i in (0, 2)]
     assert float(v3) == pytest.approx(np.mean([float(v) for v, _ in per]), rel=1e-12)
     np.testing.assert_allclose(np.asarray(g3), np.mean([np.asarray(g) for _, g in per], axis=0), rtol=1e-10)
+
+
+@pytest.mark.parametrize("hardware", [False, True])
+def test_reverse_mode_is_the_same_gradient_whatever_the_checkpoints(hardware):
+    """Reverse mode through every step checkpointed (remat_every >= the steps, what tune runs for
+    a few plants), through checkpointed chunks of checkpointed steps with a shorter last chunk
+    (7 does not divide 300) and with none (50): the same gradient as
+    forward mode (jacfwd) to roundoff, for the continuous loop and the sampled one (Tc = 2 ms,
+    a sample of delay, 24 V, where a chunk is made of whole samples)."""
+    names = tune.DEFAULT_TUNED["arc"]
+    p0 = default_params("circle", t_s=0.1)
+    kw = dict(T=0.3)
+    if hardware:
+        p0 = p0._replace(U_max=24.0)
+        kw.update(control_period=2e-3, delay=1, voltage_limit=True)
+    theta = jnp.asarray([getattr(p0, n) for n in names])
+    pp = tune._as_arrays(p0)
+
+    def grad(remat, mode):
+        loss = tune.objective_fn(Config(remat_every=remat, **kw), names, batched=False)
+        f = (jax.grad if mode == "reverse" else jax.jacfwd)(lambda th: loss(th, pp)[0])
+        return np.asarray(xla.jit(f)(theta))
+    ref = grad(0, "forward")
+    assert np.sum(np.abs(ref) > 1e-8) >= 5  # the gains move J (eps not in the 24 V sampled run)
+    assert tune.remat_steps(Config(**kw)) == 300  # a few plants: every step alone
+    for remat in (300, 7, 50):
+        np.testing.assert_allclose(grad(remat, "reverse"), ref, rtol=1e-11, atol=1e-13 * np.max(np.abs(ref)),
+                                   err_msg=f"remat_every={remat}")

@@ -313,6 +313,11 @@ def test_scan_rules_pass_over_the_time_loop_once(monkeypatch):
     assert passes == {"batch": 1, "jvp": 0}
     jax.make_jaxpr(lambda g: jax.jvp(e_rms, (g,), (1.0,)))(jnp.asarray(g0))
     assert passes == {"batch": 1, "jvp": 1}
+    # reverse mode's checkpointed chunks (remat_every > 0: the parameters' spread zero has no
+    # tangent there, and the initial state takes one from the zero instead, sim.rollout)
+    rcfg = Config(controller=controller, T=0.02, remat_every=5)
+    jax.make_jaxpr(jax.grad(lambda g: rollout(rcfg, p._replace(**{gain: g}))[0]["e_rms"]))(jnp.asarray(g0))
+    assert passes == {"batch": 1, "jvp": 2}
 
 
 @pytest.mark.parametrize("materialise", [False, True])

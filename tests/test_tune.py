@@ -386,3 +386,52 @@ def test_alongside_does_not_wait_for_the_job_when_main_fails():
     with pytest.raises(KeyboardInterrupt):
         _alongside(lambda: time.sleep(5), main)
     assert time.perf_counter() - t0 < 2.5  # Ctrl-C during tuning stops at once
+
+
+def test_remat_steps_keeps_every_step_while_it_fits_and_chunks_beyond():
+    """tune.remat_steps: the whole horizon (every step checkpointed alone) while its carries fit
+    REMAT_BYTES; beyond, chunks of about sqrt(steps) that divide the steps when a divisor lies
+    within [ceil sqrt, 2 ceil sqrt]; remat_bytes stays within the budget either way."""
+    cfg = Config(T=20.0)  # 20000 steps
+    n = cfg.n_steps
+    fit = tune.REMAT_BYTES // (n * tune.CARRY_BYTES)  # plants whose whole horizon fits
+    assert fit >= 1
+    assert tune.remat_steps(cfg, 1) == tune.remat_steps(cfg, fit) == n
+    R = tune.remat_steps(cfg, fit + 1)
+    assert R < n and n % R == 0 and 142 <= R <= 284  # ceil(sqrt(20000)) = 142
+    assert tune.remat_bytes(cfg, fit) <= tune.REMAT_BYTES
+    assert tune.remat_bytes(cfg, 256) == pytest.approx((n / R + R) * 256 * tune.CARRY_BYTES)
+    odd = Config(T=19.997)  # a prime number of steps: no divisor, ceil(sqrt) with a shorter last chunk
+    assert odd.n_steps == 19997 and tune.remat_steps(odd, 10 ** 4) == 142
+    delayed = Config(T=20.0, control_period=2e-3, delay=3)
+    assert tune.remat_bytes(delayed, 1) == n * (tune.CARRY_BYTES + 3 * tune.DELAY_BYTES)
+    # tune's Config for each mode
+    assert tune._remat_cfg(cfg, "reverse", 256).remat_every == R
+    assert tune._remat_cfg(cfg, "forward", 256).remat_every == 0
+    assert tune._remat_cfg(Config(T=20.0, remat_every=40), "reverse", 256).remat_every == 40  # the caller's
+
+
+@pytest.mark.parametrize("controller", ["arc", "pid"])
+def test_carry_bytes_bound_the_loop_carry(controller, monkeypatch):
+    """CARRY_BYTES + DELAY_BYTES * delay bounds the time loop's carry per plant (what reverse mode
+    keeps per step), measured on the carry that integrate hands to lax.scan: continuous control,
+    the voltage limit, and sampled control with 0-3 samples of delay and sensor noise."""
+    from ukjax.sim import rollout
+    seen = []
+    scan = jax.lax.scan
+
+    def spy(f, init, *a, **k):
+        seen.append(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(init)))
+        return scan(f, init, *a, **k)
+    monkeypatch.setattr(jax.lax, "scan", spy)
+    p = default_params("circle", t_s=0.05)
+    cases = [(Config(T=0.1, controller=controller), p),
+             (Config(T=0.1, controller=controller, voltage_limit=True), p._replace(U_max=24.0))]
+    for d in range(4):
+        cases.append((Config(T=0.1, controller=controller, control_period=2e-3, delay=d, sensor_noise=True),
+                      p._replace(U_max=24.0, noise_q=1e-3, noise_v=1e-3)))
+    for cfg, pc in cases:
+        seen.clear()
+        jax.eval_shape(lambda q: rollout(cfg, q)[0], pc)
+        assert seen and max(seen) <= tune._carry_bytes(cfg), (cfg, seen)
+        assert max(seen) > tune._carry_bytes(cfg) / 3  # the bound is not vacuous

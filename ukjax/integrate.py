@@ -115,7 +115,10 @@ def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
       n, h: number of steps and step [s]. observer: an Observer.
       max_state: divergence threshold (see RESULTS.diverged).
       record: (t, y) -> snapshot pytree, taken every ``record_every`` steps and at t_n.
-      remat_every: checkpoint (jax.checkpoint) chunks of this many steps for reverse mode.
+      remat_every: for reverse mode: every step is checkpointed (jax.checkpoint; the backward pass
+        keeps the loop's carry per step and recomputes the step from it), and so is each chunk of
+        this many steps when it is shorter than n (then only the chunks' first carries are kept
+        across the whole horizon, and each chunk runs forward once more). 0: no checkpoints.
       compensate: see rk4_step.
     Returns:
       (observer.finalize(acc, n, h), result code (int32), records or None).
@@ -143,9 +146,12 @@ def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
     else:
         nb, rem = divmod(n, block)
 
+        # checkpointed chunks of checkpointed steps: a chunk's backward pass keeps one carry per step
+        inner = jax.checkpoint(step) if remat_every else step
+
         def block_fn(c, _):
             rec = snap(c) if record_every else None
-            c, _ = lax.scan(step, c, None, length=block)
+            c, _ = lax.scan(inner, c, None, length=block)
             return c, rec
 
         if remat_every:
@@ -154,7 +160,7 @@ def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
         if rem:
             if record_every:
                 recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), recs, snap(carry))
-            carry, _ = lax.scan(step, carry, None, length=rem)
+            carry, _ = lax.scan(inner, carry, None, length=rem)
     # the last grid point t_n closes the observer's sums
     tN = carry.k.astype(dtype) * h
     _, outN = field(tN, carry.y, True)
@@ -189,8 +195,9 @@ def solve_sampled(control_at_sample, hold_field, grid_point, x0, cs0, n_samples:
       grid_point: (t, x, cs) -> what observer.update sees on the dt grid.
       x0, cs0: initial plant and controller states. n_samples, n_sub, h: the grids.
       delay: measurement delay in samples. record: (t, x, cs, held) -> snapshot at every
-        ``record_every``-th sample and at t_N. remat_every: checkpoint each block of about
-        that many steps (whole samples) for reverse mode.
+        ``record_every``-th sample and at t_N. remat_every: as in solve, with a sample (n_sub steps)
+        in place of a step: every sample is checkpointed, and so is each block of about that many
+        steps (whole samples).
     Returns:
       (observer.finalize(acc, n, h), result code, records or None), n = n_samples n_sub.
     """
@@ -237,16 +244,17 @@ def solve_sampled(control_at_sample, hold_field, grid_point, x0, cs0, n_samples:
             recs = jax.tree.map(lambda a: a[::every], recs) if every > 1 else recs
     else:
         nb, rem = divmod(n_samples, block)
+        inner = jax.checkpoint(sample) if remat_every else sample  # as in solve
 
         def block_fn(c, jb):
-            c, r = lax.scan(sample, c, jb)
+            c, r = lax.scan(inner, c, jb)
             return c, (jax.tree.map(lambda a: a[0], r) if record_every else None)
 
         if remat_every:
             block_fn = jax.checkpoint(block_fn)
         carry, recs = lax.scan(block_fn, carry, js[:nb * block].reshape(nb, block))
         if rem:
-            carry, r = lax.scan(sample, carry, js[nb * block:])
+            carry, r = lax.scan(inner, carry, js[nb * block:])
             if record_every:
                 recs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[:1]]), recs, r)
     tN = carry.k.astype(dtype) * h

@@ -43,7 +43,9 @@ class Config:
       T: simulated time [s]; dt: RK4 step [s] (the step is T / round(T / dt)); None means the
         trajectory's default (params.default_dt), resolved at construction.
       record_every: store the state every this many steps for plots (0: store nothing).
-      remat_every: checkpoint (jax.checkpoint) chunks of this many steps for reverse mode.
+      remat_every: reverse mode's checkpoints (0: none): every step, and chunks of this many
+        steps when shorter than the horizon (integrate.solve; tune.remat_steps picks it from the
+        memory it takes). With it, the parameters' spread zero has no tangent (see rollout).
       max_state: a rollout whose |q|, |q_dot| or alpha exceeds this (or is not finite) is
         flagged ``diverged`` and frozen, so its metrics stay finite.
       control_period: Tc [s] of sampled-data control (zero-order hold of the voltages); 0 is
@@ -203,12 +205,20 @@ def rollout(cfg: Config, p: Params, index=0):
     """
     p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
     zero = _spread_zero(p, index)
-    p = Params(*(v + zero for v in p))
+    # reverse mode (remat_every > 0): the zero has no tangent, so only the differentiated fields carry
+    # one (the spread zero's tangent is zero, but every field's would be computed and transposed:
+    # one nominal reverse-mode step 35 -> 25 ms, B = 256 1.4x faster; benchmarks/RESULTS.md). Forward
+    # mode (jacfwd) keeps it: there every field's tangent batched over the gains fuses better
+    # (measured: 22 -> 35 ms with it stopped), as _spread_zero says of vmap.
+    spread = jax.lax.stop_gradient(zero) if cfg.remat_every else zero
+    p = Params(*(v + spread for v in p))
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
         raise ValueError("record_every must be smaller than the number of steps")
     con = cfg.constraint
     ctrl = control.make(con, cfg.controller, cfg.gamma)
     y0 = loop.initial_state(ctrl, p)
+    if cfg.remat_every:  # the initial state has a tangent, as the loop gives it (see _depending)
+        y0 = jax.tree.map(lambda a: a + zero.astype(a.dtype), y0)
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
     observer = _depending(M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period), zero)
     if cfg.sampled:

@@ -8,7 +8,8 @@ rollout is left out is a bad step. Gains are optimised as u = log(gain), so they
 and a step changes them by a relative amount. The optimiser is optax:
 apply_if_finite(chain(clip_by_global_norm, adam)). Loss, gradient through the whole horizon and
 the optax update form one jitted train step. The gradient is reverse mode (jax.checkpoint around
-chunks of ``REMAT_EVERY`` steps, so memory is bounded) for plant batches, and by default forward
+every step, and around chunks of steps when the horizon's carries would take more than
+``REMAT_BYTES``: ``remat_steps``; memory is bounded) for plant batches, and by default forward
 mode (jax.jacfwd, one tangent per gain, no checkpoints) for the nominal plant alone, where it is
 cheaper on a CPU (``grad_mode``); both are exact and tested against central differences.
 
@@ -44,9 +45,14 @@ TUNABLE = {"arc": ARC_GAINS, "pid": PID_GAINS}
 DEFAULT_TUNED = {"arc": tuple(g for g in ARC_GAINS if g != "alpha0"), "pid": PID_GAINS}
 FLAVOURS = ("mean", "cvar", "max")
 CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plants kept)
-REMAT_EVERY = 20        # steps per jax.checkpoint chunk: with every loop compiled whole (ukjax/xla.py)
-                        # short chunks stay in cache (B = 256, T = 20 s: 8.9x a forward pass at 20,
-                        # 14.6x at 200; MEASURED.md's 100-200 predates it; benchmarks/RESULTS.md)
+#: reverse mode checkpoints every RK4 step (integrate.solve): its backward pass keeps the loop's
+#: carry per step and plant, at most CARRY_BYTES (158-174 bytes measured, float64, ARC and PID)
+#: plus DELAY_BYTES per sample of measurement delay (48 measured), and recomputes each step from
+#: it. Up to REMAT_BYTES for the whole horizon that is all; beyond, chunks of ~sqrt(steps) steps
+#: are checkpointed too (remat_steps).
+CARRY_BYTES = 256
+DELAY_BYTES = 64
+REMAT_BYTES = 128 << 20
 CLIP_NORM = 10.0        # global-norm clip of the log-space gradient (only spikes are clipped)
 LOG_RANGE = 20.0        # the tuned gains stay within a factor e^20 of the start (finite at any lr)
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
@@ -396,13 +402,40 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
     return TuneResult(np.asarray(rows[best][2]), best, g0, hist, stop)
 
 
-def _remat_cfg(cfg: Config, mode: str = "reverse") -> Config:
-    """The Config a gradient of ``mode`` runs under: reverse mode checkpoints chunks (REMAT_EVERY
-    steps when cfg has none); forward mode stores no residuals, so it runs the plain loop (the
-    same numbers, measured bitwise; 20% faster and 1.4 s less to compile for the nominal plant)."""
+def remat_steps(cfg: Config, n_plants: int = 1) -> int:
+    """Reverse mode's remat_every for ``n_plants`` rollouts of ``cfg``: cfg.n_steps (every step
+    checkpointed, nothing else: one forward pass, then the backward) when the carries of the whole
+    horizon fit REMAT_BYTES, else chunks of about sqrt(n_steps) steps (about 2 sqrt(n_steps)
+    carries per plant; each chunk runs forward once more): the first divisor of n_steps from
+    ceil(sqrt(n_steps)) to twice that, so no shorter last chunk needs a loop of its own, else
+    ceil(sqrt(n_steps)). Measured on the 2-core CPU, T = 20 s (benchmarks/RESULTS.md, sixth
+    round): one plant 3.4x a forward pass with every step checkpointed, 4.4x with chunks; from
+    64 plants up chunks are as fast."""
+    n = cfg.n_steps
+    if n * max(1, n_plants) * _carry_bytes(cfg) <= REMAT_BYTES:
+        return n
+    r = math.isqrt(n - 1) + 1
+    return next((d for d in range(r, 2 * r + 1) if n % d == 0), r)
+
+
+def remat_bytes(cfg: Config, n_plants: int = 1) -> float:
+    """About what reverse mode's checkpoints keep for ``n_plants`` rollouts (remat_steps), in bytes."""
+    R, n = remat_steps(cfg, n_plants), cfg.n_steps
+    kept = n if R >= n else n / R + R
+    return kept * max(1, n_plants) * _carry_bytes(cfg)
+
+
+def _carry_bytes(cfg: Config) -> int:
+    return CARRY_BYTES + DELAY_BYTES * cfg.delay
+
+
+def _remat_cfg(cfg: Config, mode: str = "reverse", n_plants: int = 1) -> Config:
+    """The Config a gradient of ``mode`` runs under: reverse mode checkpoints (remat_steps when cfg
+    has no remat_every); forward mode stores no residuals, so it runs the plain loop (the same
+    numbers, measured bitwise; 20% faster and 1.4 s less to compile for the nominal plant)."""
     if mode == "forward":
         return dataclasses.replace(cfg, remat_every=0) if cfg.remat_every else cfg
-    return cfg if cfg.remat_every else dataclasses.replace(cfg, remat_every=REMAT_EVERY)
+    return cfg if cfg.remat_every else dataclasses.replace(cfg, remat_every=remat_steps(cfg, n_plants))
 
 
 def check_start(base: Params, names: Sequence[str]) -> None:
@@ -419,7 +452,7 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     """Tune the gains ``names`` from their values in ``base`` (the optimiser loop alone).
 
     Args:
-      cfg: Config (reverse mode: a remat_every of 0 is replaced by REMAT_EVERY; forward mode
+      cfg: Config (reverse mode: a remat_every of 0 is replaced by remat_steps; forward mode
         runs with remat_every 0, see _remat_cfg).
       base: starting Params (the nominal plant); every tuned gain must be > 0.
       names: parameters to tune (log space).
@@ -435,11 +468,11 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     check_start(base, names)
     check_run(cfg, base)
     theta0 = [float(getattr(base, n)) for n in names]
-    cfg = _remat_cfg(with_hardware(cfg, base), mode)
     batched = plants is not None
+    n = int(plants.dm.shape[0]) if batched else 1
+    cfg = _remat_cfg(with_hardware(cfg, base), mode, n)
     loss = objective_fn(cfg, names, batched, flavour, weights)
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
-    n = int(plants.dm.shape[0]) if batched else 1
     step = make_train_step(loss, make_optimizer(lr), mode)
     step = traces.cached("train_step", step, (cfg, names, flavour, weights, lr, mode, batched))
     mesh = _batch_mesh(n) if batched else None

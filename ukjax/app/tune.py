@@ -89,7 +89,8 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
            "skipped_steps": int(np.sum(res.history.skipped)),
            "optimizer": f"optax.apply_if_finite(chain(clip_by_global_norm({core.CLIP_NORM}), adam(lr)), "
                         f"max_consecutive_errors={core.MAX_BAD_STEPS}) on log(gains)",
-           "remat_every": cfg.remat_every, "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
+           "remat_every": (core.remat_steps(cfg, rep.n_plants or 1) if rep.mode == "reverse" else 0),
+           "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
            "start": {n: v for n, v in zip(rep.names, theta0)},
            "seconds": float(res.history.time_s[-1]), "hardware": hardware_dict(cfg)}
@@ -220,7 +221,7 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
         raise _flagged(err) from None
     hw = resolve_hardware(gains, control_period=control_period, delay=delay, saturation=saturation,
                           anti_windup=anti_windup)
-    cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, remat_every=core.REMAT_EVERY, **hw)
+    cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, **hw)  # reverse mode: core.remat_steps
     check_run(cfg, base)
     core.check_start(base, names)
     local = jax.local_devices()
@@ -237,10 +238,10 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     if writer:
         files.check_writable(out)
         n_plants = (robust or 0) + core.N_HELD_OUT
-        # a checkpointed reverse pass keeps about (steps / REMAT_EVERY + REMAT_EVERY) states per plant,
-        # plus the record of the nominal evaluation (as simulate)
-        per_plant = (cfg.n_steps / core.REMAT_EVERY + core.REMAT_EVERY) * 64 * 8 * 4
-        budget.check(f"tune --robust {robust}" if robust else "tune", memory=n_plants * per_plant
+        # a checkpointed reverse pass keeps a carry per step or chunk and plant (core.remat_bytes, with a
+        # margin of 4), plus the record of the nominal evaluation (as simulate)
+        budget.check(f"tune --robust {robust}" if robust else "tune",
+                     memory=4 * core.remat_bytes(cfg, n_plants)
                      + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY), hint="fewer --robust plants or a shorter --T")
     budget.check_steps(cfg.n_steps, "tune")
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
