@@ -236,7 +236,7 @@ def build_parser():
     p.add_argument("--grad", default="auto", metavar=_braces(GRADS),
                    type=_choice("--grad", GRADS, "--grad must be auto, reverse or forward, got {value!r}"),
                    help="gradient: reverse (checkpointed), forward (one tangent per gain) or auto "
-                   "(forward for the nominal plant, reverse for --robust batches)")
+                   "(reverse: the cheaper on every batch size measured)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="random seed of the --robust and held-out plants (and of their measurement noise)")
     p.add_argument("--out", required=True, metavar="DIR",

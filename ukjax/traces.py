@@ -2,7 +2,7 @@
 
 JAX's persistent compilation cache (cli._configure_cache) skips XLA's compile on a second run,
 but not Python's trace of the function that produces the program: for `ukjax tune` that trace
-(the train step's jacfwd through 20 000 RK4 steps, the nominal and held-out rollouts) costs
+(the train step's gradient through 20 000 RK4 steps, the nominal and held-out rollouts) costs
 more than the cache load. Here a jitted function's trace is exported once (jax.export, the
 StableHLO module with its argument and result structure) and kept in a file; a later run with
 the same key loads it and calls it through jit (``xla.jit(exported.call)``, with

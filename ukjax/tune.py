@@ -9,9 +9,10 @@ and a step changes them by a relative amount. The optimiser is optax:
 apply_if_finite(chain(clip_by_global_norm, adam)). Loss, gradient through the whole horizon and
 the optax update form one jitted train step. The gradient is reverse mode (jax.checkpoint around
 every step, and around chunks of steps when the horizon's carries would take more than
-``REMAT_BYTES``: ``remat_steps``; memory is bounded) for plant batches, and by default forward
-mode (jax.jacfwd, one tangent per gain, no checkpoints) for the nominal plant alone, where it is
-cheaper on a CPU (``grad_mode``); both are exact and tested against central differences.
+``REMAT_BYTES``: ``remat_steps``; memory is bounded) by default
+(``grad_mode``), for the nominal plant and plant batches alike; forward mode (jax.jacfwd, one
+tangent per gain, no checkpoints) on request. Both are exact and tested against central
+differences.
 
 Robust plants (``PlantDistribution``): mass-variation amplitude dm ~ U(0, dm_max); motor
 mismatch dT1, dT2 ~ base + U(-h, h) independently; initial position (x0, y0) and velocity
@@ -280,9 +281,9 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation, 
     Args:
       loss_fn: (theta, data) -> (loss, aux), theta in natural units (positive).
       optimizer: an optax transformation of the log-space parameters u = log(theta).
-      mode: 'reverse' (jax.value_and_grad; with the Config's checkpointed chunks, memory is
-        bounded) or 'forward' (jax.jacfwd, one tangent per gain: no residuals at all, and for
-        one rollout cheaper than reverse mode, see the README; cost grows with the gain count).
+      mode: 'reverse' (jax.value_and_grad; with the Config's checkpoints, memory is bounded) or
+        'forward' (jax.jacfwd, one tangent per gain: no residuals at all; its cost grows with the
+        gain count, see grad_mode).
     Returns:
       step(u, opt_state, data) -> (u_new, opt_state_new, loss, grad_u, aux, finite); a step
       whose loss or gradient is not finite leaves u and the optimiser state unchanged.
@@ -482,10 +483,11 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
 
 
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
-    """dJ/d(gain) on one plant, natural units, by forward mode (one tangent per gain), as the
-    nominal tuning takes it: for one plant it is cheaper than reverse mode (see grad_mode), and
-    its program is about 40% smaller (loaded, it holds ~90 MiB of XLA:CPU's runtime against
-    ~120 MiB: what bounds ``tune --robust``'s peak memory, benchmarks/RESULTS.md)."""
+    """dJ/d(gain) on one plant, natural units, by forward mode (one tangent per gain): what a
+    ``--robust`` run reports at its start. Called once, so its program's size matters more than
+    its speed: about half the reverse-mode one's (11k against 25k instructions; loaded, each
+    holds tens of MiB of XLA:CPU's runtime, what bounds ``tune --robust``'s peak memory,
+    benchmarks/RESULTS.md)."""
     theta = jnp.asarray([getattr(p, n) for n in names], jnp.result_type(float))
     cfg = _remat_cfg(cfg, "forward")
     return np.asarray(traces.cached("objective_jacfwd", _grad_fn(cfg, tuple(names)), (cfg, tuple(names)))(
@@ -638,12 +640,14 @@ def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str,
 
 
 def grad_mode(choice: str, n_plants: Optional[int]) -> str:
-    """'auto': forward mode for one rollout, reverse mode for a batch of plants (20 s circle, 2-core
-    CPU, benchmarks/grad_ratio.py: one plant 44 ms forward against 58 ms reverse; from 4 plants up
-    reverse mode is cheaper, e.g. 16 plants 0.21 s against 0.26 s)."""
+    """'auto': reverse mode, for one rollout and for a batch of plants. With every step
+    checkpointed (remat_steps) it is the cheaper mode at every batch size measured (20 s circle,
+    2-core CPU, benchmarks/grad_ratio.py, sixth round: one plant 19 ms against 22 ms for forward
+    mode, 16 plants 74 against 136 ms, 256 plants 0.79 against 1.67 s); forward mode (jacfwd)
+    was the nominal plant's until then (44 against 58 ms)."""
     if choice != "auto":
         return choice
-    return "forward" if n_plants is None else "reverse"
+    return "reverse"
 
 
 class TuneReport(NamedTuple):
