@@ -8,7 +8,7 @@ peak-memory figure is one process's ru_maxrss. The steps:
    peers within CHECK_TOL relative, solve_ivp within SCIPY_TOL); a peer that disagrees is not timed.
 2. batch-size scaling (1 .. 65536 rollouts) and horizon scaling: long-lived workers, one per
    implementation, answer the same job in turn (A, B, A, B, ...), medians of the passes.
-3. gradient cost: value_and_grad of the tuning loss (tune.py, checkpointed chunks) over forward.
+3. gradient cost: value_and_grad of the tuning loss (tune.py, checkpointed steps and chunks) over forward.
 4. whole-process sweep: `ukjax sweep` on a 4-D grid against a numba prange process running the
    same grid, each timed from spawn to exit (imports and JIT compilation included).
 
@@ -51,12 +51,12 @@ PLANS = {
     "full": dict(check_B=16, check_T=20.0, check_scipy=2,
                  sizes=(1, 4, 16, 64, 256, 1024, 4096, 16384, 65536), scale_T=2.0,
                  horizon_B=1024, horizons=(0.5, 2.0, 5.0, 20.0),
-                 grad_B=(1, 256), grad_T=20.0, remat=(100, 200),
+                 grad_B=(1, 256), grad_T=20.0, remat=("auto", 200),
                  sweep_B=16384, sweep_T=20.0, rounds=2, min_time=1.0, scipy_T=2.0),
     "quick": dict(check_B=16, check_T=3.0, check_scipy=1,
                   sizes=(1, 64, 1024), scale_T=0.5,
                   horizon_B=256, horizons=(0.25, 1.0),
-                  grad_B=(1, 8), grad_T=0.5, remat=(100,),
+                  grad_B=(1, 8), grad_T=0.5, remat=("auto",),
                   sweep_B=1024, sweep_T=2.5, rounds=1, min_time=0.2, scipy_T=0.5),  # sweep_T > t_s = 2 s
 }
 
@@ -398,7 +398,10 @@ def gradient_cost(plan: dict, base: dict, ndev: int) -> dict:
         fwd = _median_time(got[("forward", 0)])
         for (what, K), ans in got.items():
             t = _median_time(ans)
-            rows.append({"B": B, "T": T, "devices": devs, "what": what, "remat_every": K, "time_s": t,
+            # "auto": what `ukjax tune` runs (tune.remat_steps), as the worker resolved it
+            chosen = next((a["remat_every"] for a in ans if a.get("ok") and "remat_every" in a), K)
+            rows.append({"B": B, "T": T, "devices": devs, "what": what, "remat_every": chosen if K == "auto" else K,
+                         "remat_auto": K == "auto", "time_s": t,
                          "over_forward": (t / fwd) if (t and fwd) else None,
                          "compile_s": max((a.get("compile_s", 0) for a in ans if a.get("ok")), default=None),
                          "peak_mb": max((a.get("process_maxrss_mb", 0) for a in ans), default=None),
@@ -533,7 +536,8 @@ def evaluate_targets(res: dict, ndev: int) -> list:
         if row["what"] != "forward" and row["over_forward"]:
             tag = {"grad": ", reverse mode", "grad_pp": ", reverse mode, per-plant cross-check",
                    "jacfwd": ", forward mode (jacfwd)"}.get(row["what"], ", " + row["what"])
-            remat = f", remat {row['remat_every']}" if row["remat_every"] else ""
+            remat = (f", remat {row['remat_every']}" + (" (tune's)" if row.get("remat_auto") else "")
+                     if row["remat_every"] else "")
             devs = f"{row['devices']} device{'s' if row['devices'] > 1 else ''}"
             out.append({"target": f"gradient <= 4x forward (B={row['B']}, {devs}, T={g['T']:g} s{tag}{remat})",
                         "value": f"{row['over_forward']:.1f}x", "met": row["over_forward"] <= 4.0})
@@ -784,9 +788,10 @@ def report_markdown(res: dict, ndev: int) -> str:
     g = res["gradient"]
     L.append(f"## Gradient cost (tune.py's loss w.r.t. {', '.join(g['params'])}; T = {g['T']:g} s)")
     L.append("")
-    L.append("grad: value_and_grad, reverse mode through checkpointed chunks (`ukjax tune --grad reverse`, "
-             "the default for --robust); jacfwd: forward mode, one tangent per gain (`--grad forward`, the "
-             "default for the nominal plant); grad_pp: an independent per-plant reverse-mode cross-check "
+    L.append("grad: value_and_grad, reverse mode with every step checkpointed, and chunks of remat_every steps "
+             "when shorter than the horizon (`ukjax tune`'s default; remat_every marked tune's is its choice, "
+             "tune.remat_steps); jacfwd: forward mode, one tangent per gain (`--grad forward`); grad_pp: an "
+             "independent per-plant reverse-mode cross-check "
              "(ukjax/bench/runner.py). B = 1 is the nominal plant; B > 1 plants from tune.sample_plants, "
              "spread over the devices as `ukjax tune --robust B` does. Each row is its own process.")
     L.append("")

@@ -21,6 +21,8 @@ Jobs ({"op": ...}):
   metrics     {B, T, dt, base, first?}: the metrics of sweep_values(B), or of its first rows
               (agreement checks).
   grad        {B, T, dt, base, remat, what, repeats, min_time}: the tuning loss over B plants
+              (remat: remat_every, or "auto" for tune's choice, tune.remat_steps; the answer
+              says which it ran)
               (tune.py); what: "forward", "grad" (value_and_grad w.r.t. the ARC gains, as tune
               does), "grad_pp" (per-plant copies of the gains, see per_plant_gains) or "jacfwd"
               (forward mode, one tangent per gain).
@@ -29,6 +31,7 @@ Jobs ({"op": ...}):
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -171,8 +174,10 @@ class UkjaxImpl:
         jax, jnp = self.jax, self.jax.numpy
         from ukjax import Config, Params, tune, xla
         B, what = int(job["B"]), job["what"]
-        remat = int(job.get("remat", 0)) if what in ("grad", "grad_pp") else 0
-        cfg = Config(T=float(job["T"]), dt=float(job.get("dt", 1e-3)), remat_every=remat)
+        remat = job.get("remat", 0) if what in ("grad", "grad_pp") else 0
+        cfg = Config(T=float(job["T"]), dt=float(job.get("dt", 1e-3)))
+        # "auto": tune's own choice for B plants (tune.remat_steps)
+        cfg = tune._remat_cfg(cfg, "reverse", B) if remat == "auto" else dataclasses.replace(cfg, remat_every=int(remat))
         base = Params(**{k: float(v) for k, v in job["base"].items() if k in Params._fields})
         loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1)
         if what == "grad_pp":
@@ -200,7 +205,7 @@ class UkjaxImpl:
         times = passes(call, job)
         value = float(out[0][0] if what != "forward" else out[0])
         res = {"times": times, "compile_s": compile_s, "steps": cfg.n_steps, "value": value,
-               "devices": len(jax.devices())}
+               "devices": len(jax.devices()), "remat_every": cfg.remat_every}
         if what != "forward":
             res["grad"] = dict(zip(GRAD_PARAMS, np.asarray(out[1], float).tolist()))
         return res
