@@ -9,8 +9,8 @@ before timing), each job's minimum over ``rounds`` passes, the jobs alternating 
   forward-mode / reverse-mode   one whole train step of tune.make_train_step (loss, gradient
             w.r.t. the 6 default ARC gains, optax update), forward mode (jax.jacfwd, no
             checkpoints) or reverse mode (jax.checkpoint around every step, and chunks: tune.remat_steps).
-`tune --grad auto` picks forward mode for the nominal plant and reverse mode for a batch
-(tune.grad_mode). Circle, ARC, RK4 at dt = 1 ms, float64. Also records the process's peak RSS
+`tune --grad auto` picks reverse mode for the nominal plant and for a batch (tune.grad_mode;
+until the sixth round of issue 12, forward mode for the nominal plant). Circle, ARC, RK4 at dt = 1 ms, float64. Also records the process's peak RSS
 after each size (it only grows, so it is the peak of everything so far) and whether ukjax's
 XLA option (ukjax/xla.py) is in effect; UKJAX_XLA_DEFAULTS=0 runs the same without it.
 """

@@ -3,9 +3,9 @@
     python benchmarks/hardware_grad.py [--T 2] [--B 1] [--rounds 3] [--json PATH]
 
 tune.py's loss (the default objective) with respect to the ARC gains Omega, k_c, eps, k_a, k_b,
-lam, as `ukjax tune` takes it: reverse mode (value_and_grad through checkpointed chunks of
-tune.remat_steps, the default for --robust) and forward mode (jacfwd, one tangent per gain,
-the default for the nominal plant), each against the forward pass of the same loop. B = 1 is the
+lam, as `ukjax tune` takes it: reverse mode (value_and_grad with the checkpoints of
+tune.remat_steps, the default) and forward mode (jacfwd, one tangent per gain, `--grad
+forward`), each against the forward pass of the same loop. B = 1 is the
 nominal plant; B > 1 plants from tune.sample_plants on all host devices, as `tune --robust B`.
 Compile excluded (lower().compile() first); the variants alternate, medians of the rounds.
 Float64, circle, ARC, dt = 1 ms.

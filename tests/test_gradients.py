@@ -132,13 +132,14 @@ def test_gradient_across_the_eps_boundary_layer():
 
 
 def test_forward_mode_train_step_equals_reverse_mode():
-    """`--grad forward` (the nominal default) and reverse mode give the same log-space gradient."""
-    cfg = Config(T=0.5, remat_every=100)
+    """`--grad forward` and reverse mode (the default) give the same log-space gradient, each
+    under the Config tune runs it with (tune._remat_cfg)."""
+    cfg = Config(T=0.5)
     p0 = default_params("circle", t_s=0.2)
-    loss = tune.objective_fn(cfg, ARC_GAINS, batched=False)
     u = jnp.log(jnp.asarray([getattr(p0, n) for n in ARC_GAINS]))
     opt = tune.make_optimizer(0.05)
-    out = {m: tune.make_train_step(loss, opt, m)(u, opt.init(u), tune._as_arrays(p0)) for m in tune.GRAD_MODES}
+    out = {m: tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, m), ARC_GAINS, batched=False), opt, m)(
+        u, opt.init(u), tune._as_arrays(p0)) for m in tune.GRAD_MODES}
     np.testing.assert_allclose(np.asarray(out["forward"][3]), np.asarray(out["reverse"][3]), rtol=1e-9)
     assert float(out["forward"][2]) == pytest.approx(float(out["reverse"][2]), rel=1e-13)
     np.testing.assert_allclose(np.asarray(out["forward"][0]), np.asarray(out["reverse"][0]), rtol=1e-9)
@@ -171,7 +172,7 @@ def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
 def test_reverse_mode_is_the_same_gradient_whatever_the_checkpoints(hardware):
     """Reverse mode through every step checkpointed (remat_every >= the steps, what tune runs for
     a few plants), through checkpointed chunks of checkpointed steps with a shorter last chunk
-    (7 does not divide 300) and with none (50): the same gradient as
+    and with none (50): the same gradient as
     forward mode (jacfwd) to roundoff, for the continuous loop and the sampled one (Tc = 2 ms,
     a sample of delay, 24 V, where a chunk is made of whole samples)."""
     names = tune.DEFAULT_TUNED["arc"]
@@ -190,6 +191,7 @@ def test_reverse_mode_is_the_same_gradient_whatever_the_checkpoints(hardware):
     ref = grad(0, "forward")
     assert np.sum(np.abs(ref) > 1e-8) >= 5  # the gains move J (eps not in the 24 V sampled run)
     assert tune.remat_steps(Config(**kw)) == 300  # a few plants: every step alone
-    for remat in (300, 7, 50):
+    # a shorter last chunk: 7 steps (300 = 42 x 7 + 6); sampled, 9 steps = 4 samples (150 = 37 x 4 + 2)
+    for remat in (300, 9 if hardware else 7, 50):
         np.testing.assert_allclose(grad(remat, "reverse"), ref, rtol=1e-11, atol=1e-13 * np.max(np.abs(ref)),
                                    err_msg=f"remat_every={remat}")

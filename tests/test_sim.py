@@ -318,6 +318,10 @@ def test_scan_rules_pass_over_the_time_loop_once(monkeypatch):
     rcfg = Config(controller=controller, T=0.02, remat_every=5)
     jax.make_jaxpr(jax.grad(lambda g: rollout(rcfg, p._replace(**{gain: g}))[0]["e_rms"]))(jnp.asarray(g0))
     assert passes == {"batch": 1, "jvp": 2}
+    # and every step checkpointed alone (remat_every >= the 20 steps: what tune runs for a few plants)
+    rcfg = Config(controller=controller, T=0.02, remat_every=20)
+    jax.make_jaxpr(jax.grad(lambda g: rollout(rcfg, p._replace(**{gain: g}))[0]["e_rms"]))(jnp.asarray(g0))
+    assert passes == {"batch": 1, "jvp": 3}
 
 
 @pytest.mark.parametrize("materialise", [False, True])

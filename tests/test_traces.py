@@ -44,9 +44,13 @@ def _simulate():
 
 
 def _tune(steps=2):
-    """The train step in forward mode, as `ukjax tune` runs it on one plant."""
-    res = T.tune(CFG, BASE, ("k_c",), steps=steps, lr=0.05, mode="forward")
-    return res.history.objective, res.history.theta, res.grad0
+    """The train step in reverse mode (every step checkpointed), as `ukjax tune` runs it on one
+    plant, and in forward mode (`--grad forward`)."""
+    out = []
+    for mode in ("reverse", "forward"):
+        res = T.tune(CFG, BASE, ("k_c",), steps=steps, lr=0.05, mode=mode)
+        out.append((res.history.objective, res.history.theta, res.grad0))
+    return out
 
 
 def _evaluate():

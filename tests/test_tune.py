@@ -209,6 +209,8 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
     s = _load(out, "summary.json")
     assert set(s) == {"before", "after", "gradient", "objective", "diverged"}
     assert s["diverged"] == {"plants": 1, "per_step": [0] * 5, "steps_with_diverged": 0}
+    run = _load(out, "run.json")  # the default gradient: reverse mode, every one of the 1000 steps checkpointed
+    assert run["gradient_mode"] == "reverse" and run["remat_every"] == 1000
     keys = set(METRIC_NAMES) | {"objective"}
     for when in ("before", "after"):
         assert set(s[when]) == {"nominal", "held_out"}
@@ -275,6 +277,7 @@ def test_robust_cvar_pid_on_the_square(tmp_path, capsys):
     assert rc == 0, err
     s, run = _load(out, "summary.json"), _load(out, "run.json")
     assert run["robust"] == 4 and run["worst"] == "cvar" and run["dt"] == pytest.approx(5e-4)
+    assert run["gradient_mode"] == "reverse" and run["remat_every"] == 1000  # 4 plants x 1000 steps fit
     rows = list(csv.DictReader(open(os.path.join(out, "history.csv"))))
     J = [float(r["objective"]) for r in rows]
     assert J[run["best_step"]] < J[0]
@@ -391,22 +394,26 @@ def test_alongside_does_not_wait_for_the_job_when_main_fails():
 def test_remat_steps_keeps_every_step_while_it_fits_and_chunks_beyond():
     """tune.remat_steps: the whole horizon (every step checkpointed alone) while its carries fit
     REMAT_BYTES; beyond, chunks of about sqrt(steps) that divide the steps when a divisor lies
-    within [ceil sqrt, 2 ceil sqrt]; remat_bytes stays within the budget either way."""
+    within [ceil sqrt, 2 ceil sqrt], so that far fewer carries are kept."""
     cfg = Config(T=20.0)  # 20000 steps
     n = cfg.n_steps
     fit = tune.REMAT_BYTES // (n * tune.CARRY_BYTES)  # plants whose whole horizon fits
     assert fit >= 1
     assert tune.remat_steps(cfg, 1) == tune.remat_steps(cfg, fit) == n
+    assert tune.remat_bytes(cfg, fit) == n * fit * tune.CARRY_BYTES
     R = tune.remat_steps(cfg, fit + 1)
     assert R < n and n % R == 0 and 142 <= R <= 284  # ceil(sqrt(20000)) = 142
-    assert tune.remat_bytes(cfg, fit) <= tune.REMAT_BYTES
-    assert tune.remat_bytes(cfg, 256) == pytest.approx((n / R + R) * 256 * tune.CARRY_BYTES)
+    assert tune.remat_bytes(cfg, fit + 1) < tune.remat_bytes(cfg, fit) / 50
+    for m in (1, 2):  # nothing to chunk
+        short = Config(T=m * 1e-3 * 1.0000001, dt=1e-3)
+        assert short.n_steps == m and tune.remat_steps(short, 10 ** 9) == m
     odd = Config(T=19.997)  # a prime number of steps: no divisor, ceil(sqrt) with a shorter last chunk
     assert odd.n_steps == 19997 and tune.remat_steps(odd, 10 ** 4) == 142
     delayed = Config(T=20.0, control_period=2e-3, delay=3)
     assert tune.remat_bytes(delayed, 1) == n * (tune.CARRY_BYTES + 3 * tune.DELAY_BYTES)
     # tune's Config for each mode
     assert tune._remat_cfg(cfg, "reverse", 256).remat_every == R
+    assert tune._remat_cfg(cfg, "reverse", 1).remat_every == n
     assert tune._remat_cfg(cfg, "forward", 256).remat_every == 0
     assert tune._remat_cfg(Config(T=20.0, remat_every=40), "reverse", 256).remat_every == 40  # the caller's
 
@@ -435,3 +442,26 @@ def test_carry_bytes_bound_the_loop_carry(controller, monkeypatch):
         jax.eval_shape(lambda q: rollout(cfg, q)[0], pc)
         assert seen and max(seen) <= tune._carry_bytes(cfg), (cfg, seen)
         assert max(seen) > tune._carry_bytes(cfg) / 3  # the bound is not vacuous
+
+
+def test_reverse_mode_keeps_at_most_carry_bytes_per_step():
+    """What reverse mode keeps grows by at most CARRY_BYTES per step (XLA's memory analysis of the
+    compiled gradient, T = 0.5 s against 1 s, every step checkpointed as tune runs one plant).
+    Without the per-step checkpoint it kept every intermediate: about 1.6 kB per step."""
+    names = ("k_c", "k_a")
+    p = tune._as_arrays(default_params("circle", t_s=0.1))
+
+    def temp(T, remat=None):
+        cfg = tune._remat_cfg(Config(T=T, remat_every=remat or 0), "reverse", 1)
+        loss = tune.objective_fn(cfg, names, batched=False)
+        compiled = jax.jit(jax.grad(lambda th: loss(th, p)[0])).lower(jnp.asarray([8.0, 2.0])).compile()
+        m = compiled.memory_analysis()
+        if m is None or not hasattr(m, "temp_size_in_bytes"):
+            pytest.skip("this jaxlib has no memory analysis")
+        return m.temp_size_in_bytes
+    assert tune._remat_cfg(Config(T=1.0), "reverse", 1).remat_every == 1000  # every step alone
+    per_step = (temp(1.0) - temp(0.5)) / 500
+    assert 0 < per_step <= tune.CARRY_BYTES, per_step
+    # inside checkpointed chunks too: a chunk of 100 steps keeps 50 more carries than one of 50
+    per_step = (temp(1.0, 100) - temp(1.0, 50)) / 50
+    assert 0 < per_step <= tune.CARRY_BYTES, per_step

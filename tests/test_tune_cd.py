@@ -48,7 +48,8 @@ def test_objective_is_ukjax_objective(cd):
 
 
 def test_central_differences_match_the_exact_gradient(cd):
-    # the gradient `ukjax tune` takes on the nominal plant: its train step in forward mode, in log space
+    # the exact gradient on the nominal plant, in log space: the train step in forward mode (`--grad
+    # forward`; the default reverse mode equals it to roundoff, tests/test_gradients.py)
     p = default_params("circle", t_s=T_S)
     names = tune.DEFAULT_TUNED["arc"]
     step = tune.make_train_step(tune.objective_fn(Config(T=T, dt=1e-3), names, batched=False),

@@ -282,8 +282,9 @@ def _depending(observer: integrate.Observer, zero) -> integrate.Observer:
     tangents, as they end up after one step; lax.scan's batching and JVP rules find which carries
     are batched or have tangents by iterating over the loop body until nothing changes. With
     the accumulators constant at the start, that took one or two more passes over the body per
-    rule. Still constant at the start: PID's integral and float32's Kahan compensation
-    (integrate.solve's comp0); one more pass there.
+    rule. Still constant at the start: PID's integral (except in reverse mode, where rollout adds
+    the zero to the whole initial state) and float32's Kahan compensation (integrate.solve's
+    comp0); one more pass there.
     """
     init = observer.init
 

@@ -404,7 +404,10 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
 
 
 def remat_steps(cfg: Config, n_plants: int = 1) -> int:
-    """Reverse mode's remat_every for ``n_plants`` rollouts of ``cfg``: cfg.n_steps (every step
+    """Reverse mode's remat_every for ``n_plants`` rollouts of ``cfg``. The bound counts a carry
+    per step, also for sampled control, which keeps one per sample (n_sub times fewer): it errs
+    on the safe side, as does CARRY_BYTES (XLA's memory analysis puts what reverse mode keeps at
+    64-92 bytes per step and plant). Returns cfg.n_steps (every step
     checkpointed, nothing else: one forward pass, then the backward) when the carries of the whole
     horizon fit REMAT_BYTES, else chunks of about sqrt(n_steps) steps (about 2 sqrt(n_steps)
     carries per plant; each chunk runs forward once more): the first divisor of n_steps from
@@ -433,7 +436,8 @@ def _carry_bytes(cfg: Config) -> int:
 def _remat_cfg(cfg: Config, mode: str = "reverse", n_plants: int = 1) -> Config:
     """The Config a gradient of ``mode`` runs under: reverse mode checkpoints (remat_steps when cfg
     has no remat_every); forward mode stores no residuals, so it runs the plain loop (the same
-    numbers, measured bitwise; 20% faster and 1.4 s less to compile for the nominal plant)."""
+    numbers, measured bitwise), which is also what keeps the parameters' spread zero
+    differentiated there (sim.rollout: 22 against 35 ms for the nominal plant's jacfwd)."""
     if mode == "forward":
         return dataclasses.replace(cfg, remat_every=0) if cfg.remat_every else cfg
     return cfg if cfg.remat_every else dataclasses.replace(cfg, remat_every=remat_steps(cfg, n_plants))
@@ -640,11 +644,11 @@ def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str,
 
 
 def grad_mode(choice: str, n_plants: Optional[int]) -> str:
-    """'auto': reverse mode, for one rollout and for a batch of plants. With every step
-    checkpointed (remat_steps) it is the cheaper mode at every batch size measured (20 s circle,
-    2-core CPU, benchmarks/grad_ratio.py, sixth round: one plant 19 ms against 22 ms for forward
-    mode, 16 plants 74 against 136 ms, 256 plants 0.79 against 1.67 s); forward mode (jacfwd)
-    was the nominal plant's until then (44 against 58 ms)."""
+    """'auto': reverse mode, for one rollout and for a batch of plants (n_plants is kept for
+    callers; it no longer matters). With every step checkpointed (remat_steps) it is the cheaper
+    mode at every batch size measured (20 s circle, 2-core CPU, benchmarks/grad_ratio.json, sixth
+    round: one plant 16.4 ms against 22.8 ms for forward mode, 16 plants 0.11 against 0.22 s,
+    256 plants 0.86 against 1.95 s); forward mode (jacfwd) was the nominal plant's until then."""
     if choice != "auto":
         return choice
     return "reverse"

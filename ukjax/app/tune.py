@@ -237,12 +237,13 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     from .report import _fingerprint, config_dict
     if writer:
         files.check_writable(out)
-        n_plants = (robust or 0) + core.N_HELD_OUT
-        # a checkpointed reverse pass keeps a carry per step or chunk and plant (core.remat_bytes, with a
-        # margin of 4), plus the record of the nominal evaluation (as simulate)
+        # a checkpointed reverse pass keeps a carry per step or chunk and training plant
+        # (core.remat_bytes, with a margin of 4; forward mode keeps none), plus the record of the
+        # nominal evaluation (as simulate)
+        kept = 0 if core.grad_mode(grad, robust) == "forward" else 4 * core.remat_bytes(cfg, robust or 1)
         budget.check(f"tune --robust {robust}" if robust else "tune",
-                     memory=4 * core.remat_bytes(cfg, n_plants)
-                     + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY), hint="fewer --robust plants or a shorter --T")
+                     memory=kept + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY),
+                     hint="fewer --robust plants or a shorter --T")
     budget.check_steps(cfg.n_steps, "tune")
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
                        "robust": robust, "worst": worst, "grad": grad, "seed": seed})

@@ -656,28 +656,24 @@ def analysis(res: dict, ndev: int) -> list:
         out.append(
             "Reverse mode misses gradient <= 4x forward ("
             + ", ".join(f"{v:.1f}x at B = {k}" for k, v in sorted(by_B.items()))
-            + "). It costs one forward pass, one recomputation of every checkpointed chunk and the backward "
-            "sweep, whose body compiles to about 4x as many fused kernels as the forward step (about 200 "
-            "against 50), and it streams each chunk's saved residuals through memory while the forward pass "
-            "stays in cache. The forward pass itself is fast (the structure-of-arrays step), which makes the "
-            "ratio look worse than MEASURED.md's 7x. Tried while writing this benchmark, none a clear gain "
-            "beyond the noise of a loaded machine: no checkpointing (one rollout about 25% faster; unusable "
-            "memory for batches), chunks of 50 to 1000 steps, and checkpointing every step inside the chunks "
-            "(B = 256, T = 2 s: 0.50 to 0.65 s against 0.067 s forward), all before every loop was compiled "
-            "whole (ukjax/xla.py); since then short chunks stay in cache and `tune` uses 20 steps (B = 256, "
-            "T = 20 s: 8.9x against 14.6x at 200; benchmarks/grad_ratio.py). Peak memory stays far under 1 GB.")
+            + "). `ukjax tune` checkpoints every RK4 step, so the backward pass keeps one loop carry per "
+            "step and recomputes the step from it; when the whole horizon's carries would exceed "
+            "tune.REMAT_BYTES (large batches) the horizon is also cut into checkpointed chunks and so runs "
+            "forward once more. The backward body compiles to about 3x the forward step's instructions and "
+            "twice its fused kernels (benchmarks/RESULTS.md, sixth round); the forward pass itself is fast "
+            "(the structure-of-arrays step), which makes the ratio look worse than MEASURED.md's 7x.")
     jf = [r for r in g if r["what"] == "jacfwd" and r["over_forward"]]
     rv = [r for r in g if r["what"] == "grad" and r["B"] == 1 and r["over_forward"]]
     if jf and rv:
+        best_rv = min(r["over_forward"] for r in rv)
+        cheaper = "forward mode" if jf[0]["over_forward"] < best_rv else "reverse mode"
         out.append(
-            f"For one rollout (the nominal plant) forward mode is the cheaper gradient: jax.jacfwd with one "
+            f"For one rollout (the nominal plant) {cheaper} is the cheaper gradient here: jax.jacfwd with one "
             f"tangent per gain ({len(res['gradient']['params'])}) costs {jf[0]['over_forward']:.1f}x forward "
-            f"against {min(r['over_forward'] for r in rv):.1f}x for checkpointed reverse mode, stores no "
-            f"residuals (peak {jf[0]['peak_mb']:.0f} MiB) and compiles faster ({jf[0]['compile_s']:.0f} s). "
-            "The tangents ride in the same fused kernels as the primal values, and it needs no second, "
-            "backward loop. `ukjax tune --grad auto` (the default) uses it "
-            "for the nominal plant; for batches of plants reverse mode wins (forward mode's work grows with "
-            "the number of gains).")
+            f"(peak {jf[0]['peak_mb']:.0f} MiB, compiled in {jf[0]['compile_s']:.0f} s) against "
+            f"{best_rv:.1f}x for checkpointed reverse mode. `ukjax tune --grad auto` (the default) takes "
+            "reverse mode for the nominal plant and for batches (measured the cheaper at every batch size, "
+            "benchmarks/grad_ratio.py); forward mode's work grows with the number of gains.")
     chk = res["check"]["impls"].get(uk.replace("f64", "f32"), {})
     if chk and not chk.get("ok") and "rel" in chk:
         worst = max((k for k in chk["rel"] if k != "diverged_mismatch"), key=lambda k: chk["rel"][k])
