@@ -140,14 +140,13 @@ def solve(field, y0, n: int, h: float, observer: Observer, *, max_state: float,
     carry = Carry(jnp.zeros((), jnp.int32), y0, observer.init(), _false_like(y0), comp0)
     block = record_every or remat_every
     recs = None
+    # every step checkpointed (inside checkpointed chunks when there are chunks): a backward pass
+    # keeps one carry per step
+    inner = jax.checkpoint(step) if remat_every else step
     if not block or block >= n:
-        body = jax.checkpoint(step) if remat_every else step
-        carry, _ = lax.scan(body, carry, None, length=n)
+        carry, _ = lax.scan(inner, carry, None, length=n)
     else:
         nb, rem = divmod(n, block)
-
-        # checkpointed chunks of checkpointed steps: a chunk's backward pass keeps one carry per step
-        inner = jax.checkpoint(step) if remat_every else step
 
         def block_fn(c, _):
             rec = snap(c) if record_every else None
@@ -237,14 +236,13 @@ def solve_sampled(control_at_sample, hold_field, grid_point, x0, cs0, n_samples:
     block = every or (max(1, remat_every // n_sub) if remat_every else 0)
     js = jnp.arange(n_samples, dtype=jnp.int32)
     recs = None
+    inner = jax.checkpoint(sample) if remat_every else sample  # as in solve
     if not block or block >= n_samples:
-        body = jax.checkpoint(sample) if remat_every else sample
-        carry, recs = lax.scan(body, carry, js)
+        carry, recs = lax.scan(inner, carry, js)
         if record_every:
             recs = jax.tree.map(lambda a: a[::every], recs) if every > 1 else recs
     else:
         nb, rem = divmod(n_samples, block)
-        inner = jax.checkpoint(sample) if remat_every else sample  # as in solve
 
         def block_fn(c, jb):
             c, r = lax.scan(inner, c, jb)

@@ -89,7 +89,7 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
            "skipped_steps": int(np.sum(res.history.skipped)),
            "optimizer": f"optax.apply_if_finite(chain(clip_by_global_norm({core.CLIP_NORM}), adam(lr)), "
                         f"max_consecutive_errors={core.MAX_BAD_STEPS}) on log(gains)",
-           "remat_every": (core.remat_steps(cfg, rep.n_plants or 1) if rep.mode == "reverse" else 0),
+           "remat_every": core._remat_cfg(cfg, rep.mode, rep.n_plants or 1).remat_every,  # as tune ran it
            "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
            "start": {n: v for n, v in zip(rep.names, theta0)},

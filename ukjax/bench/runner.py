@@ -21,9 +21,8 @@ Jobs ({"op": ...}):
   metrics     {B, T, dt, base, first?}: the metrics of sweep_values(B), or of its first rows
               (agreement checks).
   grad        {B, T, dt, base, remat, what, repeats, min_time}: the tuning loss over B plants
-              (remat: remat_every, or "auto" for tune's choice, tune.remat_steps; the answer
-              says which it ran)
-              (tune.py); what: "forward", "grad" (value_and_grad w.r.t. the ARC gains, as tune
+              (tune.py); remat: remat_every, or "auto" for tune's choice (tune.remat_steps; the
+              answer says which it ran); what: "forward", "grad" (value_and_grad w.r.t. the ARC gains, as tune
               does), "grad_pp" (per-plant copies of the gains, see per_plant_gains) or "jacfwd"
               (forward mode, one tangent per gain).
   sweep       {B, T, dt, base, out}: the whole sweep once (a whole-process timing: the parent
@@ -64,7 +63,7 @@ def passes(fn, job) -> list:
 
 
 def _config_and_base(job):
-    """(Config, base Params) of a throughput-style job: circle, ARC, its T and dt."""
+    """(Config, base Params) of a job: circle, ARC, its T and dt."""
     from ukjax import Config, Params
     cfg = Config(trajectory="circle", controller="arc", T=float(job["T"]), dt=float(job.get("dt", 1e-3)))
     return cfg, Params(**{k: float(v) for k, v in job["base"].items() if k in Params._fields})
@@ -101,8 +100,7 @@ class UkjaxImpl:
         key = (cfg, chunk)
         if key in self.runners:
             return self.runners[key], 0.0
-        swept = SWEPT
-        r = self.batch.make_runner(cfg, swept, chunk=chunk, devices=ndev)
+        r = self.batch.make_runner(cfg, SWEPT, chunk=chunk, devices=ndev)
         t0 = time.perf_counter()
         self.batch.run_chunk(r, values[:r.rows], base)
         t1 = time.perf_counter()
@@ -172,13 +170,12 @@ class UkjaxImpl:
         nominal plant for B = 1): forward, or value_and_grad w.r.t. GRAD_PARAMS (remat chunks)."""
         import numpy as np
         jax, jnp = self.jax, self.jax.numpy
-        from ukjax import Config, Params, tune, xla
+        from ukjax import tune, xla
         B, what = int(job["B"]), job["what"]
         remat = job.get("remat", 0) if what in ("grad", "grad_pp") else 0
-        cfg = Config(T=float(job["T"]), dt=float(job.get("dt", 1e-3)))
+        cfg, base = _config_and_base(job)
         # "auto": tune's own choice for B plants (tune.remat_steps)
         cfg = tune._remat_cfg(cfg, "reverse", B) if remat == "auto" else dataclasses.replace(cfg, remat_every=int(remat))
-        base = Params(**{k: float(v) for k, v in job["base"].items() if k in Params._fields})
         loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1)
         if what == "grad_pp":
             loss = per_plant_gains(tune, cfg, loss, B)
