@@ -113,3 +113,77 @@ def test_inside_another_trace_it_is_a_plain_nested_jit():
     assert jax.jit(lambda y: f(y) + 1)(x).tolist() == (f(x) + 1).tolist()
     assert jax.vmap(f)(x).tolist() == f(x).tolist()
     assert float(jax.grad(lambda y: f(y).sum())(x)[0]) == 2.0
+
+
+# --- wide batches: 512-bit vectors (WIDE_OPTIONS) ---
+
+def test_lanes_counts_the_rows_one_device_holds():
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    assert xla.lanes((1.0, jnp.float64(2.0), {"a": jnp.zeros(())})) == 1
+    assert xla.lanes((np.zeros((300, 4)), jnp.zeros(6))) == 300
+    devs = jax.devices()
+    assert len(devs) == 2  # conftest: two host devices
+    x = jax.device_put(jnp.zeros(256), NamedSharding(Mesh(np.array(devs), ("b",)), PartitionSpec("b")))
+    assert xla.lanes(x) == 128  # a shard's rows, not the global batch
+
+
+def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
+    """A call with at least WIDE_LANES rows per device compiles with WIDE_OPTIONS; a narrower one
+    (and one without the CPU defaults) without them."""
+    import jax
+    import jax.numpy as jnp
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({}, wide=True) == dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({"UKJAX_XLA_DEFAULTS": "0"}, wide=True) is None
+    monkeypatch.setattr(xla, "_options", None)
+    seen = []
+    real = jax.jit
+
+    def spy(fn, compiler_options=None, **kw):
+        seen.append(compiler_options)
+        return real(fn, compiler_options=compiler_options, **kw)
+
+    monkeypatch.setattr(jax, "jit", spy)
+    f = xla.jit(lambda x: x * 3.0)
+    assert f(jnp.ones(xla.WIDE_LANES - 1)).tolist() == [3.0] * (xla.WIDE_LANES - 1)
+    assert f(jnp.ones(xla.WIDE_LANES)).tolist() == [3.0] * xla.WIDE_LANES
+    f(jnp.ones(xla.WIDE_LANES + 1))  # the wide jit again: no third program
+    assert seen == [xla.COMPILE_OPTIONS, dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)]
+
+
+def test_wide_vectors_reach_llvm(tmp_path):
+    """The option is XLA's: the generated LLVM functions of a wide call prefer 512-bit vectors,
+    those of a narrow call XLA's default of 256 (XLA's own dump of the code it compiled)."""
+    code = ("import ukjax, jax.numpy as jnp\n"
+            "f = ukjax.xla.jit(lambda x: jnp.sin(x) * x + 1.0)\n"
+            f"f(jnp.zeros({xla.WIDE_LANES})).block_until_ready(); f(jnp.zeros(3)).block_until_ready()\n")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                   env=dict(os.environ, XLA_FLAGS=f"--xla_dump_to={tmp_path}"))
+    import re
+    widths = {}
+    for ll in tmp_path.glob("*jit__lambda*ir-with-opt.ll"):
+        widths[ll.name] = set(re.findall(r'"prefer-vector-width"="(\d+)"', ll.read_text()))
+    assert sorted(w for ws in widths.values() for w in ws) == ["256", "512"], widths
+
+
+def test_a_wide_batch_has_the_bits_of_the_narrow_code():
+    """512-bit vectors change speed, not a rollout's numbers: every metric of a batch of plants
+    equal to the last bit to the same program without WIDE_OPTIONS (so a rollout's bits still
+    do not depend on the batch it runs in)."""
+    import jax
+    import numpy as np
+    from ukjax import sim, tune
+    from ukjax.params import default_params
+    cfg = sim.Config(T=0.3, trajectory="square")
+    plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(2), default_params("square", t_s=0.1),
+                                                2 * xla.WIDE_LANES))
+    fn = jax.vmap(lambda p: sim._rollout_and_objective(cfg, p)[0], in_axes=(tune.plant_axes(),))
+    assert xla.lanes(plants) >= xla.WIDE_LANES
+    wide = xla.jit(fn)(plants)
+    narrow = jax.jit(fn, compiler_options=xla.compile_options())(plants)
+    for k in wide:
+        np.testing.assert_array_equal(np.asarray(wide[k]), np.asarray(narrow[k]), err_msg=k)

@@ -18,6 +18,15 @@ small reverse-mode gradient); the older ones compile the same programs in 0.5-0.
 the same speed (benchmarks/RESULTS.md, "issue 12, fourth round"). Rollouts come out bit for bit
 the same; reverse-mode gradients within an ulp.
 
+A program whose batch is wide (``lanes``: at least WIDE_LANES rows per device in an argument's
+first axis) is compiled with WIDE_OPTIONS as well: XLA:CPU's LLVM then vectorises with 512-bit
+registers where the CPU has them (AVX-512; elsewhere the preference is capped at what the CPU
+has), instead of its default of 256. Measured on the 2-core reference machine (an AVX-512 Xeon;
+benchmarks/RESULTS.md, seventh round): large batches 1.1-1.4x faster, the reverse-mode gradient
+of 128 plants per device about 1.15x; below it, at 8 rows per device, about 0.8x, hence the
+threshold. Every rollout comes out bit for bit the same (its arithmetic is elementwise per lane);
+a sum over the batch may differ in its last bit.
+
 XLA reads XLA_FLAGS once, when JAX creates its first backend, so ``apply()`` only works before
 any array exists; ``import ukjax`` calls it (and so does the CLI, before it configures JAX). It
 leaves alone an XLA_FLAGS that already sets backend extra options, and does nothing when the
@@ -68,40 +77,66 @@ def active(environ=os.environ) -> bool:
 
 #: compile options for every program ukjax compiles itself (module docstring)
 COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+#: and for a program with a wide batch (module docstring): lanes() >= WIDE_LANES
+WIDE_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+WIDE_LANES = 64
 #: what XLA says of an option it does not know (a jaxlib before or after the option's time)
 REFUSED = "No such compile option"
 _options: dict | None = None  # resolved at the first compile; {} where they do not apply
 
 
-def compile_options(environ=os.environ) -> dict | None:
-    """COMPILE_OPTIONS where they apply, else None: JAX's default backend is the CPU (a GPU's
-    programs are compiled as JAX compiles them), UKJAX_XLA_DEFAULTS is not off, and this jaxlib
-    has not refused them. Asks JAX for its backend, so call it when a program is about to run."""
+def compile_options(environ=os.environ, wide: bool = False) -> dict | None:
+    """COMPILE_OPTIONS (with WIDE_OPTIONS when ``wide``) where they apply, else None: JAX's
+    default backend is the CPU (a GPU's programs are compiled as JAX compiles them),
+    UKJAX_XLA_DEFAULTS is not off, and this jaxlib has not refused them. Asks JAX for its
+    backend, so call it when a program is about to run."""
     global _options
     if _options is None:
         import jax
         on = environ.get("UKJAX_XLA_DEFAULTS", "").strip().lower() not in OFF
         _options = dict(COMPILE_OPTIONS) if on and jax.default_backend() == "cpu" else {}
+    if wide and _options:
+        return dict(_options, **WIDE_OPTIONS)
     return dict(_options) or None
 
 
+def lanes(args) -> int:
+    """Rows per device of the widest batched argument: the longest first axis among the array
+    leaves of ``args``, as one device holds it (a sharded array's shard), 1 for scalars."""
+    import jax
+    n = 1
+    for x in jax.tree.leaves(args):
+        shape = getattr(x, "shape", ())
+        if not shape:
+            continue
+        if isinstance(x, jax.Array):
+            try:
+                shape = x.sharding.shard_shape(shape)
+            except Exception:  # a sharding without shard_shape: take the whole array
+                pass
+        n = max(n, int(shape[0]))
+    return n
+
+
 class Jit:
-    """``jax.jit(fn, compiler_options=compile_options(), **kw)``, built at its first use, so a
-    module can define its jitted functions at import without starting JAX's backend. Anything
-    else (``lower``, ``trace``, ``_cache_size``) is the jitted function's own. Called inside
-    another trace, it is a plain nested jax.jit (JAX takes compile options at the top only). If
-    XLA refuses the options (REFUSED), they are dropped for the rest of the process and the call
-    is retried without them: the same program, compiled as JAX compiles it."""
+    """``jax.jit(fn, compiler_options=compile_options(wide=...), **kw)``, built at its first use,
+    so a module can define its jitted functions at import without starting JAX's backend; a call
+    whose arguments are wide (``lanes``) goes to a jit with the wide options, one built alike.
+    Anything else (``lower``, ``trace``, ``_cache_size``) is the narrow jitted function's own.
+    Called inside another trace, it is a plain nested jax.jit (JAX takes compile options at the
+    top only). If XLA refuses the options (REFUSED), they are dropped for the rest of the process
+    and the call is retried without them: the same program, compiled as JAX compiles it."""
 
     def __init__(self, fn, kw):
-        self._fn, self._kw, self._jitted, self._options, self._nested = fn, kw, None, None, None
+        self._fn, self._kw, self._nested = fn, kw, None
+        self._jitted, self._options = {}, {}  # by wide (bool)
 
-    def jitted(self):
-        if self._jitted is None:
+    def jitted(self, wide: bool = False):
+        if wide not in self._jitted:
             import jax
-            self._options = compile_options()
-            self._jitted = jax.jit(self._fn, compiler_options=self._options, **self._kw)
-        return self._jitted
+            self._options[wide] = compile_options(wide=wide)
+            self._jitted[wide] = jax.jit(self._fn, compiler_options=self._options[wide], **self._kw)
+        return self._jitted[wide]
 
     def __call__(self, *args, **kwargs):
         import jax
@@ -111,15 +146,16 @@ class Jit:
             if self._nested is None:
                 self._nested = jax.jit(self._fn, **self._kw)
             return self._nested(*args, **kwargs)
+        wide = lanes((args, kwargs)) >= WIDE_LANES
         try:
-            return self.jitted()(*args, **kwargs)
+            return self.jitted(wide)(*args, **kwargs)
         except Exception as e:
-            if not (self._options and REFUSED in str(e)):
+            if not (self._options.get(wide) and REFUSED in str(e)):
                 raise
         global _options
         _options = {}
-        self._jitted = None
-        return self.jitted()(*args, **kwargs)
+        self._jitted, self._options = {}, {}
+        return self.jitted(wide)(*args, **kwargs)
 
     def __getattr__(self, name):
         if name.startswith("__") or name in ("_fn", "_kw", "_jitted", "_options", "_nested"):
