@@ -22,10 +22,10 @@ A program whose batch is wide (``lanes``: at least WIDE_LANES rows per device in
 first axis) is compiled with WIDE_OPTIONS as well: XLA:CPU's LLVM then vectorises with 512-bit
 registers where the CPU has them (AVX-512; elsewhere the preference is capped at what the CPU
 has), instead of its default of 256. Measured on the 2-core reference machine (an AVX-512 Xeon;
-benchmarks/RESULTS.md, seventh round): large batches 1.1-1.4x faster, the reverse-mode gradient
-of 128 plants per device about 1.15x; below it, at 8 rows per device, about 0.8x, hence the
-threshold. Every rollout comes out bit for bit the same (its arithmetic is elementwise per lane);
-a sum over the batch may differ in its last bit.
+both builds in one process, benchmarks/RESULTS.md, seventh round): rollouts 1.0-1.2x faster from
+32 rows per device up, reverse-mode gradients 1.16-1.30x from 16 up; at 8-16 rows per device
+rollouts ran 0.87-0.93x, hence the threshold. Every rollout comes out bit for bit the same (its
+arithmetic is elementwise per lane); a sum over the batch may differ in its last bit.
 
 XLA reads XLA_FLAGS once, when JAX creates its first backend, so ``apply()`` only works before
 any array exists; ``import ukjax`` calls it (and so does the CLI, before it configures JAX). It
@@ -79,7 +79,7 @@ def active(environ=os.environ) -> bool:
 COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 #: and for a program with a wide batch (module docstring): lanes() >= WIDE_LANES
 WIDE_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
-WIDE_LANES = 64
+WIDE_LANES = 32
 #: what XLA says of an option it does not know (a jaxlib before or after the option's time)
 REFUSED = "No such compile option"
 _options: dict | None = None  # resolved at the first compile; {} where they do not apply
