@@ -155,6 +155,20 @@ def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
     assert seen == [xla.COMPILE_OPTIONS, dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)]
 
 
+def test_a_refused_wide_option_drops_only_itself(monkeypatch):
+    """A jaxlib that does not know the wide option runs wide calls without it, and keeps the
+    other options for every call."""
+    import jax.numpy as jnp
+    monkeypatch.setattr(xla, "WIDE_OPTIONS", {"xla_no_such_wide_option": 1})
+    monkeypatch.setattr(xla, "_options", None)
+    monkeypatch.setattr(xla, "_wide_ok", True)
+    f = xla.jit(lambda x: x + 1.0)
+    assert f(jnp.zeros(xla.WIDE_LANES)).tolist() == [1.0] * xla.WIDE_LANES
+    assert not xla._wide_ok and xla.compile_options() == xla.COMPILE_OPTIONS
+    assert xla.compile_options(wide=True) == xla.COMPILE_OPTIONS
+    assert f(jnp.zeros(2)).tolist() == [1.0, 1.0]
+
+
 def test_wide_vectors_reach_llvm(tmp_path):
     """The option is XLA's: the generated LLVM functions of a wide call prefer 512-bit vectors,
     those of a narrow call XLA's default of 256 (XLA's own dump of the code it compiled)."""

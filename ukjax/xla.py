@@ -83,6 +83,7 @@ WIDE_LANES = 32
 #: what XLA says of an option it does not know (a jaxlib before or after the option's time)
 REFUSED = "No such compile option"
 _options: dict | None = None  # resolved at the first compile; {} where they do not apply
+_wide_ok = True  # False once XLA has refused a WIDE_OPTIONS key (the others are kept)
 
 
 def compile_options(environ=os.environ, wide: bool = False) -> dict | None:
@@ -95,7 +96,7 @@ def compile_options(environ=os.environ, wide: bool = False) -> dict | None:
         import jax
         on = environ.get("UKJAX_XLA_DEFAULTS", "").strip().lower() not in OFF
         _options = dict(COMPILE_OPTIONS) if on and jax.default_backend() == "cpu" else {}
-    if wide and _options:
+    if wide and _options and _wide_ok:
         return dict(_options, **WIDE_OPTIONS)
     return dict(_options) or None
 
@@ -125,7 +126,8 @@ class Jit:
     Anything else (``lower``, ``trace``, ``_cache_size``) is the narrow jitted function's own.
     Called inside another trace, it is a plain nested jax.jit (JAX takes compile options at the
     top only). If XLA refuses the options (REFUSED), they are dropped for the rest of the process
-    and the call is retried without them: the same program, compiled as JAX compiles it."""
+    and the call is retried without them: the same program, compiled as JAX compiles it (a
+    refused WIDE_OPTIONS key drops only WIDE_OPTIONS)."""
 
     def __init__(self, fn, kw):
         self._fn, self._kw, self._nested = fn, kw, None
@@ -147,20 +149,29 @@ class Jit:
                 self._nested = jax.jit(self._fn, **self._kw)
             return self._nested(*args, **kwargs)
         wide = lanes((args, kwargs)) >= WIDE_LANES
-        try:
-            return self.jitted(wide)(*args, **kwargs)
-        except Exception as e:
-            if not (self._options.get(wide) and REFUSED in str(e)):
-                raise
-        global _options
-        _options = {}
-        self._jitted, self._options = {}, {}
-        return self.jitted(wide)(*args, **kwargs)
+        while True:  # at most twice more: without the refused wide option, then without any
+            try:
+                return self.jitted(wide)(*args, **kwargs)
+            except Exception as e:
+                if not (self._options.get(wide) and REFUSED in str(e)):
+                    raise
+                _drop_refused(str(e))
+            self._jitted, self._options = {}, {}
 
     def __getattr__(self, name):
         if name.startswith("__") or name in ("_fn", "_kw", "_jitted", "_options", "_nested"):
             raise AttributeError(name)
         return getattr(self.jitted(), name)
+
+
+def _drop_refused(message: str) -> None:
+    """After XLA refused an option: drop WIDE_OPTIONS if the message names one of them (the
+    other options stay), else every option, for the rest of the process."""
+    global _options, _wide_ok
+    if _wide_ok and any(f"'{k}'" in message for k in WIDE_OPTIONS):
+        _wide_ok = False
+    else:
+        _options = {}
 
 
 def jit(fn, **kw):
