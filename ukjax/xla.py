@@ -142,13 +142,14 @@ class Jit:
 
     def __call__(self, *args, **kwargs):
         import jax
-        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs))):
+        leaves = jax.tree.leaves((args, kwargs))
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
             # inside another trace (a user's jit, jax.export): JAX refuses compile options on
             # a nested jit, and the outer program is compiled as its caller says anyway
             if self._nested is None:
                 self._nested = jax.jit(self._fn, **self._kw)
             return self._nested(*args, **kwargs)
-        wide = lanes((args, kwargs)) >= WIDE_LANES
+        wide = lanes(leaves) >= WIDE_LANES
         while True:  # at most twice more: without the refused wide option, then without any
             try:
                 return self.jitted(wide)(*args, **kwargs)
