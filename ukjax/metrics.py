@@ -50,7 +50,8 @@ class GridPoint(NamedTuple):
 
 
 class Acc(NamedTuple):
-    """Metric accumulators (trapezoidal sums and running maxima)."""
+    """Metric accumulators (trapezoidal sums and running maxima); None for one the run does not
+    keep (``table2``'s needs)."""
     ex2: jax.Array      # integral of e_x^2
     ey2: jax.Array      # integral of e_y^2
     u2: tuple           # integrals of U_A^2, U_B^2, U_C^2 (applied)
@@ -65,6 +66,33 @@ class Acc(NamedTuple):
     lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2, flips, last commands)
 
 
+#: The metrics each accumulator serves (``table2`` keeps an accumulator only for a metric it needs).
+#: Without a limit U_cmd_peak is U_peak (u_peak) and the limit metrics are constants.
+SERVES = {
+    "ex2": ("e_x_rms", "e_rms"), "ey2": ("e_y_rms", "e_rms"), "u2": ("U_A_rms", "U_B_rms", "U_C_rms"),
+    "ess2": ("e_ss_rms",), "e_max": ("e_max",), "alpha_max": ("alpha_max",),
+    "u_peak": ("U_peak", "U_cmd_peak"), "u_peak_ss": ("U_peak_ss",), "t_out": ("t_settle", "settled"),
+    "entered": ("overshoot",), "overshoot": ("overshoot",),
+    "lim": ("U_cmd_peak", "sat_frac", "U_excess2", "chattering"),
+}
+
+
+def check_needs(needs) -> tuple:
+    """``needs`` as a sorted tuple of metric names; ValueError for a name that is not a metric.
+    'diverged' comes from the rollout's result code and is always there, so it is not listed."""
+    needs = tuple(sorted(set(needs)))
+    bad = [n for n in needs if n not in METRIC_NAMES or n == "diverged"]
+    if bad:
+        raise ValueError(f"unknown metric {bad[0]!r}; known: {', '.join(METRIC_NAMES[:-1])}")
+    return needs
+
+
+def _replaced(acc, **thunks):
+    """acc with each kept field (not None) replaced by its thunk's value; the others stay None
+    and their updates are never traced."""
+    return acc._replace(**{k: f() for k, f in thunks.items() if getattr(acc, k) is not None})
+
+
 def settle_index(t_s, h):
     """First grid index k with k h >= t_s (a tolerance of 1e-6 steps absorbs rounding)."""
     return jnp.ceil(t_s / h - 1e-6)
@@ -74,7 +102,8 @@ def _max_abs(U):
     return functools.reduce(jnp.maximum, [jnp.abs(u) for u in U])
 
 
-def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> Observer:
+def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
+           needs: Optional[tuple] = None) -> Observer:
     """The Table-2 observer for parameters p (t_s, alpha0, U_max) and step h [s].
 
     Args:
@@ -82,24 +111,32 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
       control_period: Tc > 0 in sampled mode: the voltage metrics are then exact for the held
         values (``sample`` is called once per hold, weight Tc); the error metrics stay on the
         dt grid.
+      needs: the metrics the run must return (None: all; see check_needs). Only the
+        accumulators they read are kept (SERVES): a gradient's rollout carries, updates and
+        differentiates no more than its objective reads.
     update(acc, k, t, y, g: GridPoint, last) adds grid point k; sample(acc, j, t_j, U, U_cmd)
-    adds hold j; finalize(acc, n, h) -> metrics dict (METRIC_NAMES but 'diverged', which the
-    rollout adds from its result code).
+    adds hold j; finalize(acc, n, h) -> metrics dict (METRIC_NAMES, or ``needs``, but 'diverged',
+    which the rollout adds from its result code).
     """
     zero = jnp.zeros_like(p.x0)
     sampled = control_period > 0
+    wanted = set(METRIC_NAMES) if needs is None else set(check_needs(needs))
+    keep = {a for a, ms in SERVES.items() if wanted & set(ms)}
+    if not limited:
+        keep.discard("lim")
 
     def init():
-        lim = (zero, zero, zero, zero, (zero, zero, zero)) if limited else None
-        return Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero,
-                   zero - 1.0, jnp.zeros((), bool), zero, lim)
+        lim = (zero, zero, zero, zero, (zero, zero, zero))
+        acc = Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero,
+                  zero - 1.0, jnp.zeros((), bool), zero, lim)
+        return acc._replace(**{a: None for a in Acc._fields if a not in keep})
 
     def _voltages(acc, w, in_ss, U, U_cmd, continuous, first=False):
-        u2 = tuple(s + w * u * u for s, u in zip(acc.u2, U))
         peak = _max_abs(U)
-        acc = acc._replace(u2=u2, u_peak=jnp.maximum(acc.u_peak, peak),
-                           u_peak_ss=jnp.where(in_ss, jnp.maximum(acc.u_peak_ss, peak), acc.u_peak_ss))
-        if not limited:
+        acc = _replaced(acc, u2=lambda: tuple(s + w * u * u for s, u in zip(acc.u2, U)),
+                        u_peak=lambda: jnp.maximum(acc.u_peak, peak),
+                        u_peak_ss=lambda: jnp.where(in_ss, jnp.maximum(acc.u_peak_ss, peak), acc.u_peak_ss))
+        if acc.lim is None:
             return acc
         cmd_peak, n_sat, ex2, flips, last = acc.lim
         if continuous:  # a swing of at least U_max in one step with a saturated end (see CHATTER_FLIPS)
@@ -117,15 +154,17 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
         w = jnp.where((k == 0) | last, 0.5 * h, h)
         in_ss = kf >= ks
         w_ss = jnp.where(in_ss, jnp.where((kf == ks) | last, 0.5 * h, h), 0.0)
-        acc = acc._replace(
-            ex2=acc.ex2 + w * ex * ex,
-            ey2=acc.ey2 + w * ey * ey,
-            ess2=acc.ess2 + w_ss * en * en,
-            e_max=jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
-            alpha_max=jnp.maximum(acc.alpha_max, functools.reduce(jnp.maximum, g.alpha)),
-            t_out=jnp.where(en > p.settle_band, t, acc.t_out),
-            overshoot=jnp.where(acc.entered | (en <= p.settle_band), jnp.maximum(acc.overshoot, en), acc.overshoot),
-            entered=acc.entered | (en <= p.settle_band),
+        inside = en <= p.settle_band
+        acc = _replaced(
+            acc,
+            ex2=lambda: acc.ex2 + w * ex * ex,
+            ey2=lambda: acc.ey2 + w * ey * ey,
+            ess2=lambda: acc.ess2 + w_ss * en * en,
+            e_max=lambda: jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
+            alpha_max=lambda: jnp.maximum(acc.alpha_max, functools.reduce(jnp.maximum, g.alpha)),
+            t_out=lambda: jnp.where(en > p.settle_band, t, acc.t_out),
+            overshoot=lambda: jnp.where(acc.entered | inside, jnp.maximum(acc.overshoot, en), acc.overshoot),
+            entered=lambda: acc.entered | inside,
         )
         if g.U is not None:
             acc = _voltages(acc, w, in_ss, g.U, g.U_cmd if limited else None, True, k == 0)
@@ -138,25 +177,29 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0) -> O
     def finalize(acc: Acc, n: int, h: float) -> dict:
         T = n * h
         t_ss = (n - settle_index(p.t_s, h)) * h
-        ex, ey = safe_sqrt(acc.ex2 / T), safe_sqrt(acc.ey2 / T)
-        u = [safe_sqrt(a / T) for a in acc.u2]
+
+        def rms(a):
+            return safe_sqrt(a / T)
+
         out = {
-            "e_x_rms": ex, "e_y_rms": ey, "e_rms": safe_sqrt(ex ** 2 + ey ** 2),
-            "e_ss_rms": safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": acc.e_max,
-            "U_A_rms": u[0], "U_B_rms": u[1], "U_C_rms": u[2], "U_peak": acc.u_peak,
-            "alpha_max": acc.alpha_max, "U_peak_ss": acc.u_peak_ss,
+            "e_x_rms": lambda: rms(acc.ex2), "e_y_rms": lambda: rms(acc.ey2),
+            "e_rms": lambda: safe_sqrt(rms(acc.ex2) ** 2 + rms(acc.ey2) ** 2),
+            "e_ss_rms": lambda: safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": lambda: acc.e_max,
+            "U_A_rms": lambda: rms(acc.u2[0]), "U_B_rms": lambda: rms(acc.u2[1]),
+            "U_C_rms": lambda: rms(acc.u2[2]), "U_peak": lambda: acc.u_peak,
+            "alpha_max": lambda: acc.alpha_max, "U_peak_ss": lambda: acc.u_peak_ss,
             # settled: inside the band at T (the last point out is before T)
-            "settled": acc.t_out < T - 0.5 * h,
-            "t_settle": jnp.where(acc.t_out < 0, 0.0, jnp.minimum(acc.t_out + h, T)),
-            "overshoot": acc.overshoot,
+            "settled": lambda: acc.t_out < T - 0.5 * h,
+            "t_settle": lambda: jnp.where(acc.t_out < 0, 0.0, jnp.minimum(acc.t_out + h, T)),
+            "overshoot": lambda: acc.overshoot,
         }
         if limited:
-            cmd_peak, n_sat, ex2, flips, _ = acc.lim
             n_obs = round(T / control_period) if sampled else n + 1
-            out.update(U_cmd_peak=cmd_peak, sat_frac=n_sat / n_obs, U_excess2=ex2 / T,
-                       chattering=flips >= CHATTER_FLIPS)
+            out.update(U_cmd_peak=lambda: acc.lim[0], sat_frac=lambda: acc.lim[1] / n_obs,
+                       U_excess2=lambda: acc.lim[2] / T, chattering=lambda: acc.lim[3] >= CHATTER_FLIPS)
         else:
-            out.update(U_cmd_peak=acc.u_peak, sat_frac=zero, U_excess2=zero, chattering=jnp.zeros((), bool))
-        return out
+            out.update(U_cmd_peak=lambda: acc.u_peak, sat_frac=lambda: zero, U_excess2=lambda: zero,
+                       chattering=lambda: jnp.zeros((), bool))
+        return {k: f() for k, f in out.items() if k in wanted}
 
     return Observer(init, update, finalize, sample)

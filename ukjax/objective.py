@@ -31,13 +31,43 @@ class Weights(NamedTuple):
     w_sat: float = 1.0    # weight of U_excess2 / (10 V)^2 (the command beyond U_max)
 
 
+#: The metrics each term of J reads, by its weight (U_peak and U_excess2 default to 0 when absent).
+TERM_METRICS = (("w_e", ("e_rms",)), ("w_ss", ("e_ss_rms",)), ("w_u", ("U_A_rms", "U_B_rms", "U_C_rms")),
+                ("w_alpha", ("alpha_max",)), ("w_peak", ("U_peak",)), ("w_sat", ("U_excess2",)))
+
+
+def _used(v) -> bool:
+    """A term counts unless its weight is a number equal to 0 (a traced weight always counts)."""
+    return not isinstance(v, (int, float)) or v != 0
+
+
+def needed(w: Weights = Weights()) -> tuple:
+    """The metrics J reads with weights w (a term of weight 0 reads nothing): what a rollout whose
+    only use is J must compute (sim.Config.metrics). With every weight 0, J = 0 * e_rms."""
+    return tuple(sorted({m for name, ms in TERM_METRICS if _used(getattr(w, name)) for m in ms})) or ("e_rms",)
+
+
 def objective(metrics, w: Weights = Weights()):
-    """The objective J of a metrics mapping (works on arrays: batched metrics give batched J)."""
-    u_rms = safe_sqrt((metrics["U_A_rms"] ** 2 + metrics["U_B_rms"] ** 2 + metrics["U_C_rms"] ** 2) / 3.0)
-    return (w.w_e * metrics["e_rms"] / E_REF + w.w_ss * metrics["e_ss_rms"] / ESS_REF
-            + w.w_u * u_rms / U_REF + w.w_alpha * metrics["alpha_max"]
-            + w.w_peak * metrics.get("U_peak", 0.0) / U_PEAK_REF
-            + w.w_sat * metrics.get("U_excess2", 0.0) / U_REF ** 2)
+    """The objective J of a metrics mapping (works on arrays: batched metrics give batched J).
+
+    A term of weight 0 is left out, so ``metrics`` needs only ``needed(w)``. That changes no bit
+    of J where the metrics are finite (x + 0 * m = x, but for the sign of a zero); a non-finite
+    metric of weight 0 no longer makes J NaN."""
+    terms = {
+        "w_e": lambda v: v * metrics["e_rms"] / E_REF,
+        "w_ss": lambda v: v * metrics["e_ss_rms"] / ESS_REF,
+        "w_u": lambda v: v * safe_sqrt((metrics["U_A_rms"] ** 2 + metrics["U_B_rms"] ** 2
+                                        + metrics["U_C_rms"] ** 2) / 3.0) / U_REF,
+        "w_alpha": lambda v: v * metrics["alpha_max"],
+        "w_peak": lambda v: v * metrics.get("U_peak", 0.0) / U_PEAK_REF,
+        "w_sat": lambda v: v * metrics.get("U_excess2", 0.0) / U_REF ** 2,
+    }
+    J = None
+    for name, _ in TERM_METRICS:
+        v = getattr(w, name)
+        if _used(v):
+            J = terms[name](v) if J is None else J + terms[name](v)
+    return 0.0 * metrics["e_rms"] if J is None else J
 
 
 def describe(w: Weights = Weights()) -> dict:

@@ -56,6 +56,10 @@ class Config:
       voltage_limit: compile the actuator's limit U_max in (``with_hardware`` sets it when a
         run has a finite U_max; sampled control always has the actuator stage).
       sensor_noise: compile the measurement noise in (sampled control only; ``with_hardware``).
+      metrics: the metrics a rollout returns, as a tuple of names (None: all of METRIC_NAMES;
+        'diverged' always). Only their accumulators run in the loop: ``tune`` gives its loss's
+        rollouts objective.needed(weights), so the gradient carries and differentiates no
+        metric the loss does not read.
     """
     trajectory: Union[str, traj.Constraint] = "circle"
     controller: str = "arc"
@@ -71,6 +75,7 @@ class Config:
     anti_windup: str = "none"
     voltage_limit: bool = False
     sensor_noise: bool = False
+    metrics: Optional[tuple] = None
 
     def __post_init__(self):
         con = traj.get(self.trajectory)
@@ -112,6 +117,10 @@ class Config:
             raise ValueError("delay needs sampled control (control_period > 0)")
         if self.sensor_noise and not Tc:
             raise ValueError("measurement noise needs sampled control (control_period > 0)")
+        if self.metrics is not None:
+            if isinstance(self.metrics, str):
+                raise ValueError(f"metrics must be a tuple of metric names, got the string {self.metrics!r}")
+            object.__setattr__(self, "metrics", M.check_needs(self.metrics))
 
     @property
     def sampled(self) -> bool:
@@ -199,8 +208,8 @@ def rollout(cfg: Config, p: Params, index=0):
       p: Params (floats or 0-d arrays; the dtype follows jax_enable_x64).
       index: the rollout's global index (keys its measurement noise; batch.py passes the row).
     Returns:
-      metrics: dict of 0-d arrays, keys METRIC_NAMES ('diverged' from the result code; the
-        objective is computed from them outside the rollout: objective.objective).
+      metrics: dict of 0-d arrays, keys METRIC_NAMES, or cfg.metrics and 'diverged' ('diverged'
+        from the result code; the objective is computed from them outside the rollout: objective.objective).
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
     p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
@@ -220,7 +229,8 @@ def rollout(cfg: Config, p: Params, index=0):
     if cfg.remat_every:  # the initial state has a tangent, as the loop gives it (see _depending)
         y0 = jax.tree.map(lambda a: a + zero.astype(a.dtype), y0)
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
-    observer = _depending(M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period), zero)
+    observer = _depending(M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period,
+                                   needs=cfg.metrics), zero)
     if cfg.sampled:
         at_sample, hold_field, grid_point = loop.sampled_stages(
             con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index)

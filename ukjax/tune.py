@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .objective import Weights, objective
+from .objective import Weights, needed, objective
 from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
 from . import traces, xla
 from .sim import Config, check_run, rollout, simulate, with_hardware
@@ -233,16 +233,21 @@ def with_gains(p: Params, names: Sequence[str], theta) -> Params:
 
 
 def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str = "mean",
-                 weights: Optional[Weights] = None) -> Callable:
+                 weights: Optional[Weights] = None, full_metrics: bool = False) -> Callable:
     """The tuning loss (theta, plants) -> (J, number of rollouts left out), theta in natural units.
 
     batched=False: plants is one Params (the nominal plant); True: a batch from sample_plants,
     reduced by ``flavour`` over the plants kept. A rollout flagged diverged, or whose J is not
     finite, is left out (the nominal plant alone: the loss is NaN). weights: None for the default
-    objective (what simulate reports), else objective.objective(metrics, weights).
+    objective (what simulate reports), else objective.objective(metrics, weights). The rollouts
+    compute only the metrics J reads (objective.needed), unless full_metrics (every metric, as
+    simulate and sweeps run them: the same J, for comparisons).
     """
     names = tuple(names)
     w = Weights() if weights is None else weights
+    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, reverse mode:
+    # B = 256 plants 661 -> 589 ms a gradient, the forward pass 130 -> 113 ms; benchmarks/RESULTS.md)
+    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w))
 
     def one(p):
         m, _ = rollout(cfg, p)
