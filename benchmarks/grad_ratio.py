@@ -1,14 +1,19 @@
 """Issue 12's gradient target: tune's train step against a forward rollout, by batch size.
 
-    python benchmarks/grad_ratio.py [--sizes 1,4,16,64,256] [--T 20] [--rounds 3] [--json PATH]
+    python benchmarks/grad_ratio.py [--sizes 1,4,16,64,256] [--T 20] [--rounds 3] [--compare-full] [--json PATH]
 
 For each batch size B (B = 1: the nominal plant; B > 1: B plants from tune.sample_plants, spread
 over every host device as tune does), in one process, steady state (compiled and run once
 before timing), each job's minimum over ``rounds`` passes, the jobs alternating within a round:
-  forward   the tuning loss alone (tune.objective_fn, mean over the plants), jitted;
+  forward   the tuning loss alone (tune.objective_fn, mean over the plants), jitted, over
+            rollouts that compute every metric, as simulate and sweeps run them: the ratios'
+            baseline;
+  forward-lean  the same loss over rollouts that keep only the metrics J reads, as tune's step
+            computes it (objective.needed; eighth round);
   forward-mode / reverse-mode   one whole train step of tune.make_train_step (loss, gradient
             w.r.t. the 6 default ARC gains, optax update), forward mode (jax.jacfwd, no
-            checkpoints) or reverse mode (jax.checkpoint around every step, and chunks: tune.remat_steps).
+            checkpoints) or reverse mode (jax.checkpoint around every step, and chunks: tune.remat_steps);
+  reverse-full  (--compare-full) reverse mode over rollouts with every metric, as before the eighth round.
 `tune --grad auto` picks reverse mode for the nominal plant and for a batch (tune.grad_mode;
 until the sixth round of issue 12, forward mode for the nominal plant). Circle, ARC, RK4 at dt = 1 ms, float64. Also records the process's peak RSS
 after each size (it only grows, so it is the peak of everything so far) and whether ukjax's
@@ -45,6 +50,9 @@ def main(argv=None):
     ap.add_argument("--T", type=float, default=20.0)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--compare-full", action="store_true",
+                    help="also time reverse mode over rollouts that compute every metric (the loss before "
+                         "the eighth round: tune's rollouts now keep only what J reads)")
     a = ap.parse_args(argv)
     base = default_params("circle")
     names = tune.DEFAULT_TUNED["arc"]
@@ -53,22 +61,30 @@ def main(argv=None):
     res = {"T": a.T, "rounds": a.rounds, "devices": len(jax.devices()), "xla_option": ukjax.xla.active(),
            "machine": machine_info(), "loadavg_start": os.getloadavg()[0], "rows": []}
     print(f"T = {a.T:g} s, {len(jax.devices())} devices, ukjax XLA option {'on' if res['xla_option'] else 'off'}")
-    print("| B | forward [ms] | forward mode [ms] | x forward | reverse mode [ms] | x forward | auto | peak RSS [MiB] |")
-    print("|---|---|---|---|---|---|---|---|")
+    full = " reverse, every metric [ms] | x forward |" if a.compare_full else ""
+    print(f"| B | forward [ms] | forward, J's metrics [ms] | forward mode [ms] | x forward | reverse mode [ms] | "
+          f"x forward |{full} auto | peak RSS [MiB] |")
+    print("|---" * (9 + 2 * a.compare_full) + "|")
     for B in (int(x) for x in a.sizes.split(",")):
         cfg = Config(T=a.T)
         batched = B > 1
         data = (tune._shard_batch(tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(0), base, B)))
                 if batched else tune._as_arrays(base))
-        loss_f = tune.objective_fn(tune._remat_cfg(cfg, "forward"), names, batched)
-        jobs = {"forward": (jax.jit(lambda th, p: loss_f(th, p)[0]), (theta, data))}
+        jobs = {}
+        for name, full in (("forward", True), ("forward-lean", False)):
+            loss_f = tune.objective_fn(tune._remat_cfg(cfg, "forward"), names, batched, full_metrics=full)
+            jobs[name] = (jax.jit(lambda th, p, f=loss_f: f(th, p)[0]), (theta, data))
         mesh = tune._batch_mesh(B) if batched else None
-        for mode in ("forward", "reverse"):
-            step = tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, mode, B), names, batched),
+        steps = [("forward-mode", "forward", False), ("reverse-mode", "reverse", False)]
+        if a.compare_full:
+            steps.append(("reverse-full", "reverse", True))
+        for name, mode, full in steps:
+            step = tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, mode, B), names, batched,
+                                                          full_metrics=full),
                                         tune.make_optimizer(0.05), mode)
             if mesh is not None:
                 step = tune._replicated_step(step, mesh)
-            jobs[mode + "-mode"] = (step, (u, tune.make_optimizer(0.05).init(u), data))
+            jobs[name] = (step, (u, tune.make_optimizer(0.05).init(u), data))
         for f, args in jobs.values():  # compile and warm up
             jax.block_until_ready(f(*args))
         t = {k: [] for k in jobs}
@@ -80,12 +96,17 @@ def main(argv=None):
         row = {"B": B, **{k + "_s": v for k, v in best.items()},
                "forward_mode_x": best["forward-mode"] / best["forward"],
                "reverse_mode_x": best["reverse-mode"] / best["forward"], "auto": auto,
-               "auto_x": best[auto + "-mode"] / best["forward"], "maxrss_mib": maxrss_mb(),
+               "auto_x": best[auto + "-mode"] / best["forward"],
+               "reverse_mode_x_lean_forward": best["reverse-mode"] / best["forward-lean"],
+               **({"reverse_full_x": best["reverse-full"] / best["forward"]} if a.compare_full else {}),
+               "maxrss_mib": maxrss_mb(),
                "loadavg": os.getloadavg()[0]}
         res["rows"].append(row)
-        print(f"| {B} | {1e3 * best['forward']:.1f} | {1e3 * best['forward-mode']:.1f} | {row['forward_mode_x']:.2f} | "
-              f"{1e3 * best['reverse-mode']:.1f} | {row['reverse_mode_x']:.2f} | {auto} | {row['maxrss_mib']:.0f} |",
-              flush=True)
+        full = (f" {1e3 * best['reverse-full']:.1f} | {row['reverse_full_x']:.2f} |" if a.compare_full else "")
+        print(f"| {B} | {1e3 * best['forward']:.1f} | {1e3 * best['forward-lean']:.1f} | "
+              f"{1e3 * best['forward-mode']:.1f} | {row['forward_mode_x']:.2f} | "
+              f"{1e3 * best['reverse-mode']:.1f} | {row['reverse_mode_x']:.2f} |{full} {auto} | "
+              f"{row['maxrss_mib']:.0f} |", flush=True)
     res["loadavg_end"] = os.getloadavg()[0]
     return finish(a.json, res)
 
