@@ -8,7 +8,7 @@ from .params import Params, default_params, PARAM_NAMES, ARC_GAINS, PID_GAINS
 from .sim import Config, rollout, METRIC_NAMES
 from .ukfe import udwadia_kalaba, udwadia_kalaba_full_rank, constraint_force
 from .trajectory import Constraint, path_constraint, register as register_trajectory, TRAJECTORIES
-from .objective import objective, Weights
+from .objective import objective, Weights, needed as objective_needs
 from .sim import simulate
 
 __version__ = "0.1.0"
