@@ -31,9 +31,17 @@ class Weights(NamedTuple):
     w_sat: float = 1.0    # weight of U_excess2 / (10 V)^2 (the command beyond U_max)
 
 
-#: The metrics each term of J reads, by its weight (U_peak and U_excess2 default to 0 when absent).
-TERM_METRICS = (("w_e", ("e_rms",)), ("w_ss", ("e_ss_rms",)), ("w_u", ("U_A_rms", "U_B_rms", "U_C_rms")),
-                ("w_alpha", ("alpha_max",)), ("w_peak", ("U_peak",)), ("w_sat", ("U_excess2",)))
+#: The terms of J: (weight's name, the metrics the term reads, term(metrics, weight)). U_peak and
+#: U_excess2 default to 0 when absent.
+TERMS = (
+    ("w_e", ("e_rms",), lambda m, v: v * m["e_rms"] / E_REF),
+    ("w_ss", ("e_ss_rms",), lambda m, v: v * m["e_ss_rms"] / ESS_REF),
+    ("w_u", ("U_A_rms", "U_B_rms", "U_C_rms"),
+     lambda m, v: v * safe_sqrt((m["U_A_rms"] ** 2 + m["U_B_rms"] ** 2 + m["U_C_rms"] ** 2) / 3.0) / U_REF),
+    ("w_alpha", ("alpha_max",), lambda m, v: v * m["alpha_max"]),
+    ("w_peak", ("U_peak",), lambda m, v: v * m.get("U_peak", 0.0) / U_PEAK_REF),
+    ("w_sat", ("U_excess2",), lambda m, v: v * m.get("U_excess2", 0.0) / U_REF ** 2),
+)
 
 
 def _used(v) -> bool:
@@ -44,7 +52,7 @@ def _used(v) -> bool:
 def needed(w: Weights = Weights()) -> tuple:
     """The metrics J reads with weights w (a term of weight 0 reads nothing): what a rollout whose
     only use is J must compute (sim.Config.metrics). With every weight 0, J = 0 * e_rms."""
-    return tuple(sorted({m for name, ms in TERM_METRICS if _used(getattr(w, name)) for m in ms})) or ("e_rms",)
+    return tuple(sorted({m for name, ms, _ in TERMS if _used(getattr(w, name)) for m in ms})) or ("e_rms",)
 
 
 def objective(metrics, w: Weights = Weights()):
@@ -53,20 +61,11 @@ def objective(metrics, w: Weights = Weights()):
     A term of weight 0 is left out, so ``metrics`` needs only ``needed(w)``. That changes no bit
     of J where the metrics are finite (x + 0 * m = x, but for the sign of a zero); a non-finite
     metric of weight 0 no longer makes J NaN."""
-    terms = {
-        "w_e": lambda v: v * metrics["e_rms"] / E_REF,
-        "w_ss": lambda v: v * metrics["e_ss_rms"] / ESS_REF,
-        "w_u": lambda v: v * safe_sqrt((metrics["U_A_rms"] ** 2 + metrics["U_B_rms"] ** 2
-                                        + metrics["U_C_rms"] ** 2) / 3.0) / U_REF,
-        "w_alpha": lambda v: v * metrics["alpha_max"],
-        "w_peak": lambda v: v * metrics.get("U_peak", 0.0) / U_PEAK_REF,
-        "w_sat": lambda v: v * metrics.get("U_excess2", 0.0) / U_REF ** 2,
-    }
     J = None
-    for name, _ in TERM_METRICS:
+    for name, _, term in TERMS:
         v = getattr(w, name)
         if _used(v):
-            J = terms[name](v) if J is None else J + terms[name](v)
+            J = term(metrics, v) if J is None else J + term(metrics, v)
     return 0.0 * metrics["e_rms"] if J is None else J
 
 

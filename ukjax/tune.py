@@ -245,8 +245,8 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
     """
     names = tuple(names)
     w = Weights() if weights is None else weights
-    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, reverse mode:
-    # B = 256 plants 661 -> 589 ms a gradient, the forward pass 130 -> 113 ms; benchmarks/RESULTS.md)
+    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, 20 s: the loss's
+    # forward pass 8-24% faster, the reverse-mode gradient 0-4%; benchmarks/RESULTS.md, eighth round)
     cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w))
 
     def one(p):

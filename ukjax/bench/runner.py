@@ -22,7 +22,7 @@ Jobs ({"op": ...}):
               (agreement checks).
   grad        {B, T, dt, base, remat, what, repeats, min_time}: the tuning loss over B plants
               (tune.py); remat: remat_every, or "auto" for tune's choice (tune.remat_steps; the
-              answer says which it ran); what: "forward", "grad" (value_and_grad w.r.t. the ARC gains, as tune
+              answer says which it ran); what: "forward" (the loss over rollouts with every metric), "grad" (value_and_grad w.r.t. the ARC gains, as tune
               does), "grad_pp" (per-plant copies of the gains, see per_plant_gains) or "jacfwd"
               (forward mode, one tangent per gain).
   sweep       {B, T, dt, base, out}: the whole sweep once (a whole-process timing: the parent
@@ -176,7 +176,9 @@ class UkjaxImpl:
         cfg, base = _config_and_base(job)
         # "auto": tune's own choice for B plants (tune.remat_steps)
         cfg = tune._remat_cfg(cfg, "reverse", B) if remat == "auto" else dataclasses.replace(cfg, remat_every=int(remat))
-        loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1)
+        # the forward baseline computes every metric, as a sweep's rollout does; the gradient's
+        # loss only J's (tune.objective_fn), as tune takes it
+        loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1, full_metrics=what == "forward")
         if what == "grad_pp":
             loss = per_plant_gains(tune, cfg, loss, B)
         dtype = jnp.result_type(float)
