@@ -168,9 +168,23 @@ def test_ukjax_worker_gets_its_device_count_and_precision():
         a = w.ask({"op": "metrics", "B": 16, "T": 0.05, "base": base})
         t = w.ask({"op": "throughput", "B": 16, "T": 0.05, "base": base, "repeats": 1, "min_time": 0})
         s = w.ask({"op": "single", "B": 3, "T": 2.1, "base": base, "repeats": 2, "min_time": 100})
+        g = w.ask({"op": "grad", "what": "grad", "remat": "auto", "B": 4, "T": 0.05, "base": base,
+                   "repeats": 2, "min_time": 100})
     finally:
         w.close()
-    assert a["ok"] and t["ok"] and s["ok"], (a, t, s)
+    assert a["ok"] and t["ok"] and s["ok"] and g["ok"], (a, t, s, g)
+    # the gradient job times the executable it compiled: no pass compiles (one that did was the
+    # figure: 2.7-5.1 s for a 0.57 s gradient), and its gradient is the library's
+    assert g["compiles_while_timed"] == 0 and len(g["times"]) == 2
+    from ukjax import tune
+    from ukjax.bench.runner import GRAD_PARAMS
+    p0 = default_params("circle")
+    cfg = tune._remat_cfg(Config(T=0.05, dt=1e-3), "reverse", 4)
+    loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=True)
+    plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(0), p0, 4))
+    (J, _), dJ = jax.value_and_grad(loss, has_aux=True)(jnp.asarray([getattr(p0, k) for k in GRAD_PARAMS]), plants)
+    np.testing.assert_allclose(g["value"], float(J), rtol=1e-12)
+    np.testing.assert_allclose([g["grad"][k] for k in GRAD_PARAMS], np.asarray(dJ), rtol=1e-9)
     assert t["rows"] == 16 and t["steps"] == 50  # 8 rollouts on each of 2 devices (batch.device_mesh(2) fails on 1)
     assert t["compile_s"] == 0.0  # the same compiled runner as the metrics job
     ref = _ukjax(_params(peers.sweep_values(16)), 16, T=0.05)

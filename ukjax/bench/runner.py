@@ -30,6 +30,7 @@ Jobs ({"op": ...}):
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -60,6 +61,23 @@ def passes(fn, job) -> list:
         if sum(times) >= float(job.get("min_time", math.inf)):
             break
     return times
+
+
+@contextlib.contextmanager
+def _counting_compiles():
+    """A one-element list that counts JAX's backend compiles while the block runs (a timed pass
+    must not compile: its figure would be the compile)."""
+    from jax import monitoring
+    count = [0]
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            count[0] += 1
+    monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield count
+    finally:
+        monitoring.unregister_event_duration_listener(listener)
 
 
 def _config_and_base(job):
@@ -194,17 +212,22 @@ class UkjaxImpl:
         else:  # forward, or grad_pp (whose loss returns its own gradient)
             fn = xla.jit(loss)
         t0 = time.perf_counter()
-        fn.lower(theta, data).compile()
+        compiled = fn.lower(theta, data).compile()
         compile_s = time.perf_counter() - t0
-        out = None
+        # the passes call this executable: calling fn would compile again (the jit's own cache
+        # does not hold what lower().compile() made), and with one pass over min_time that compile
+        # was the figure (B = 256: 2.7-5.1 s against 0.57 s warm)
+        out = jax.block_until_ready(compiled(theta, data))  # untimed first execution
 
         def call():
             nonlocal out
-            out = jax.block_until_ready(fn(theta, data))
-        times = passes(call, job)
+            out = jax.block_until_ready(compiled(theta, data))
+        with _counting_compiles() as compiles:
+            times = passes(call, job)
         value = float(out[0][0] if what != "forward" else out[0])
         res = {"times": times, "compile_s": compile_s, "steps": cfg.n_steps, "value": value,
-               "devices": len(jax.devices()), "remat_every": cfg.remat_every}
+               "devices": len(jax.devices()), "remat_every": cfg.remat_every,
+               "compiles_while_timed": compiles[0]}
         if what != "forward":
             res["grad"] = dict(zip(GRAD_PARAMS, np.asarray(out[1], float).tolist()))
         return res
