@@ -13,12 +13,13 @@ controller every Tc on a (delayed, noisy) measurement and holds the voltages in 
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from . import actuator, control, robot
+from . import actuator, arc_tangent, control, robot
 from .metrics import GridPoint
 from .numerics import computed_once, sincos_fused
 
@@ -47,33 +48,49 @@ def initial_state(ctrl: control.Controller, p) -> LoopState:
     return LoopState((p.x0, p.y0, p.theta0), (p.vx0, p.vy0, p.omega0), ctrl.init(p))
 
 
-def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none"):
+def field_parts(ctrl: control.Controller, p, t, y: LoopState):
+    """The field with the ideal actuator: (dy, tau). The controller's tau drives the plant through
+    F = (1 + dT1) tau (robot.ideal_motor_force); the voltages are left to the grid points."""
+    tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, sensor(p, y))
+    q_ddot = robot.plant_acceleration(p, t, y.q_dot, robot.ideal_motor_force(p, tau))
+    return LoopState(y.q_dot, q_ddot, ctrl_dot), tau
+
+
+def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none",
+                 written_tangent: bool = False):
     """The closed-loop field (t, y, with_out) -> (dy, GridPoint or None) for the integrator.
 
     saturation: None for the ideal actuator (no limit: F = (1 + dT1) tau exactly, U formed only
     at grid points), else 'hard' or 'smooth': the actuator stage with the limit p.U_max.
     anti_windup: 'freeze' stops the controller's state while a wheel saturates.
+    written_tangent: where arc_tangent covers the loop (ARC, planar constraint, ideal actuator),
+    differentiate the field by its written-out tangent instead of JAX's derived one: the same
+    values, a cheaper reverse mode (sim.rollout asks for it under checkpoints).
     """
+    parts = functools.partial(field_parts, ctrl)
+    if written_tangent and arc_tangent.applies(con, ctrl, saturation):
+        parts = arc_tangent.with_tangent(con, ctrl, parts)
+
     def field(t, y: LoopState, with_out: bool):
         meas = sensor(p, y)
-        tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
         if saturation is None:
-            force = robot.ideal_motor_force(p, tau)
-        else:
-            # the measured heading is the true one here: one sin/cos, computed once
-            sc = computed_once(sincos_fused(y.q[2]), y.q[2])
-            U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
-            U = actuator.saturate(U_cmd, p.U_max, saturation)
-            force = robot.motor_force(p, y.q[2], U, sc)
-            if anti_windup == "freeze":
-                ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
-        q_ddot = robot.plant_acceleration(p, t, y.q_dot, force)
-        dy = LoopState(y.q_dot, q_ddot, ctrl_dot)
+            dy, tau = parts(p, t, y)
+            if not with_out:
+                return dy, None
+            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
+            U = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
+            return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), None)
+        tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
+        # the measured heading is the true one here: one sin/cos, computed once
+        sc = computed_once(sincos_fused(y.q[2]), y.q[2])
+        U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
+        U = actuator.saturate(U_cmd, p.U_max, saturation)
+        force = robot.motor_force(p, y.q[2], U, sc)
+        if anti_windup == "freeze":
+            ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
+        dy = LoopState(y.q_dot, robot.plant_acceleration(p, t, y.q_dot, force), ctrl_dot)
         if not with_out:
             return dy, None
-        if saturation is None:
-            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
-            U, U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc), None
         return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)
     return field
 

@@ -36,10 +36,16 @@ def safe_hypot(*xs, min_norm=0.0):
     The scalar form of ``safe_norm`` for the structure-of-arrays hot path: under vmap each x_i
     is one (batch,) array and everything stays elementwise.
     """
+    return hypot_and_floor(*xs, min_norm=min_norm)[0]
+
+
+def hypot_and_floor(*xs, min_norm=0.0):
+    """(safe_hypot(*xs, min_norm=min_norm), floored): floored is where the value is min_norm
+    (sum x_i^2 <= max(min_norm^2, tiny)), so a hand-written tangent can take the same branch."""
     sq = sum(x * x for x in xs)
     tiny = jnp.asarray(jnp.finfo(sq.dtype).tiny, sq.dtype)
     small = sq <= jnp.maximum(jnp.asarray(min_norm, sq.dtype) ** 2, tiny)
-    return jnp.where(small, jnp.asarray(min_norm, sq.dtype), jnp.sqrt(jnp.where(small, 1.0, sq)))
+    return jnp.where(small, jnp.asarray(min_norm, sq.dtype), jnp.sqrt(jnp.where(small, 1.0, sq))), small
 
 
 def safe_sqrt(x):
