@@ -50,10 +50,14 @@ CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plant
 #: carry per step and plant, at most CARRY_BYTES (158-174 bytes measured, float64, ARC and PID)
 #: plus DELAY_BYTES per sample of measurement delay (48 measured), and recomputes each step from
 #: it. Up to REMAT_BYTES for the whole horizon that is all; beyond, chunks of ~sqrt(steps) steps
-#: are checkpointed too (remat_steps).
+#: are checkpointed too (remat_steps), and each chunk runs forward once more. 512 MiB (by this
+#: bound; what XLA keeps is about half): at 20 s up to 104 plants run unchunked. Measured with the
+#: written tangent of the ARC loop (ninth round, T = 20 s, one process): 64 plants 127 against
+#: 140 ms chunked, +158 MiB of peak RSS; 128 plants 216 against 226 ms, +167 MiB; 256 plants
+#: 443 against 451 ms, +358 MiB (736 MiB in all, over the 700 MiB of issue 12: they stay chunked).
 CARRY_BYTES = 256
 DELAY_BYTES = 64
-REMAT_BYTES = 128 << 20
+REMAT_BYTES = 512 << 20
 CLIP_NORM = 10.0        # global-norm clip of the log-space gradient (only spikes are clipped)
 LOG_RANGE = 20.0        # the tuned gains stay within a factor e^20 of the start (finite at any lr)
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
@@ -419,7 +423,8 @@ def remat_steps(cfg: Config, n_plants: int = 1) -> int:
     ceil(sqrt(n_steps)) to twice that, so no shorter last chunk needs a loop of its own, else
     ceil(sqrt(n_steps)). Measured on the 2-core CPU, T = 20 s (benchmarks/RESULTS.md, sixth
     round): one plant 3.4x a forward pass with every step checkpointed, 4.4x with chunks; from
-    64 plants up chunks are as fast."""
+    64 plants up chunks were as fast, until the written tangent (arc_tangent, ninth round) made
+    the backward cheaper: now 64 plants run 9% faster unchunked, 128-256 plants 2-4%."""
     n = cfg.n_steps
     if n * max(1, n_plants) * _carry_bytes(cfg) <= REMAT_BYTES:
         return n
