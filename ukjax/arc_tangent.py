@@ -5,11 +5,12 @@ plant, one law); only its derivative is written here, for the case the tuning gr
 adaptive robust control (eqs. 15, 22, 26-29, Gamma_tilde of eq. 51 or 50) on a planar servo
 constraint (trajectory.PLANAR), the ideal actuator and the true plant (eqs. 5-7). JAX transposes
 this tangent for reverse mode, and it transposes into fewer operations than the tangent JAX
-derives from the stages: checkpointed reverse-mode gradients of ``tune``'s loss 10-19% faster
-(benchmarks/RESULTS.md, issue 12's ninth round), with gradients equal to the derived ones to
-1e-13 (tests/test_arc_tangent.py, which checks the tangent against jax.jvp of the stages, the
-floors of every norm included). Forward mode (jacfwd over six gains) ran 1.6-2.1x slower with
-it, so the rollout uses it only under reverse mode's checkpoints (sim.rollout: remat_every > 0).
+derives from the stages: ``tune``'s checkpointed reverse-mode step 2-7% faster for 1-4 plants and
+10-18% from 16 up (benchmarks/RESULTS.md, issue 12's ninth round), with gradients equal to the
+derived ones to 1e-10 over 1000 steps (tests/test_arc_tangent.py, which checks the tangent
+against jax.jvp of the stages in random directions, the floors of every norm included). Forward
+mode (jacfwd over six gains) ran 1.6-2.1x slower with it, so the rollout uses it only under
+reverse mode's checkpoints (sim.rollout: remat_every > 0).
 
 Every input has its tangent, the plant's and the time's (path derivatives by jax.jvp) included,
 so the JVP is exact in any direction, not only the gains'.

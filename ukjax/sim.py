@@ -247,7 +247,7 @@ def rollout(cfg: Config, p: Params, index=0):
             compensate=compensate)
     else:
         # reverse mode (checkpoints) differentiates the field by its written-out tangent where
-        # arc_tangent covers it (10-19% faster; forward mode is faster with JAX's own)
+        # arc_tangent covers it (2-18% faster; forward mode is faster with JAX's own)
         field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup,
                                   written_tangent=bool(cfg.remat_every))
 

@@ -532,17 +532,16 @@ def evaluate_targets(res: dict, ndev: int) -> list:
                                  f"{acc.get('worst_rel', float('nan')) * 100:.3f}%",
                         "met": min(ratios) >= 1.5 and acc.get("ok", False)})
     g = res.get("gradient", {})
+    # the target is tune's own gradient (reverse mode, its checkpoints); the other rows of the
+    # gradient table (other chunks, forward mode, the per-plant cross-check) are comparisons
     for row in g.get("rows", []):
-        if row["what"] != "forward" and row["over_forward"]:
-            tag = {"grad": ", reverse mode", "grad_pp": ", reverse mode, per-plant cross-check",
-                   "jacfwd": ", forward mode (jacfwd)"}.get(row["what"], ", " + row["what"])
-            remat = (f", remat {row['remat_every']}" + (" (tune's)" if row.get("remat_auto") else "")
-                     if row["remat_every"] else "")
+        if row["what"] == "grad" and row.get("remat_auto") and row["over_forward"]:
             devs = f"{row['devices']} device{'s' if row['devices'] > 1 else ''}"
-            out.append({"target": f"gradient <= 4x forward (B={row['B']}, {devs}, T={g['T']:g} s{tag}{remat})",
+            what = f"B={row['B']}, {devs}, T={g['T']:g} s, tune's reverse mode, remat {row['remat_every']}"
+            out.append({"target": f"gradient <= 4x forward ({what})",
                         "value": f"{row['over_forward']:.1f}x", "met": row["over_forward"] <= 4.0})
             if row["B"] > 1:
-                out.append({"target": f"gradient peak memory <= 1 GB (B={row['B']}{tag}{remat})",
+                out.append({"target": f"gradient peak memory <= 1 GB ({what})",
                             "value": f"{row['peak_mb']:.0f} MiB", "met": row["peak_mb"] <= 1000.0})
     return out
 
@@ -623,6 +622,21 @@ def analysis(res: dict, ndev: int) -> list:
                 "synchronisation. Unrolling the scan (unroll 2-16) made B = 1 slower on this machine, not faster "
                 "(bigger loop bodies, longer compiles). Once each kernel works on dozens of rollouts its fixed "
                 "cost is amortised and ukjax leads; this is where sweeps and robust tuning live.")
+    cr = bs["impls"].get(C_NAME, {}).get("steps_per_s")
+    if cr:
+        rs = [(u / c, B, u, c, u1[i]) for i, (u, c, B) in enumerate(zip(bs["impls"][uk]["steps_per_s"], cr, bs["sizes"]))
+              if u and c and B >= 1024]
+        if rs and min(rs)[0] < C_TARGET:
+            lo, B, u, c, one = min(rs)
+            out.append(
+                f"{uk} runs at {lo:.2f}x the C kernel at B = {B} ({_fmt_rate(u)} against {_fmt_rate(c)} steps/s; "
+                f"one device {_fmt_rate(one)}). The C kernel keeps each rollout's state in registers through the "
+                "whole RK4 step, one lane per vector slot; XLA:CPU compiles the step into dozens of fused loops "
+                "over the batch, each streaming its inputs and outputs through memory. On this VM one device "
+                "alone ran as fast as one C thread and two devices scaled to 1.7-2.0x (benchmarks/RESULTS.md, "
+                "seventh and eighth rounds), so the gap is the single core's code, not the sharding; "
+                "divisions, the metrics' accumulators and XLA's fast-math options were each measured and "
+                "ruled out there.")
     g = res.get("gradient", {}).get("rows", [])
     for B in sorted({r["B"] for r in g}):
         plain = [r for r in g if r["B"] == B and r["what"] == "grad" and r["time_s"]]
