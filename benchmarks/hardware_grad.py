@@ -8,6 +8,7 @@ tune.remat_steps, the default) and forward mode (jacfwd, one tangent per gain, `
 forward`), each against the forward pass of the same loop. B = 1 is the
 nominal plant; B > 1 plants from tune.sample_plants on all host devices, as `tune --robust B`.
 Compile excluded (lower().compile() first); the variants alternate, medians of the rounds.
+Compiled with ukjax.xla.jit, as tune's programs are (before the ninth round of issue 12: jax.jit).
 Float64, circle, ARC, dt = 1 ms.
 """
 import argparse
@@ -24,7 +25,7 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
-from ukjax import default_params, tune  # noqa: E402
+from ukjax import default_params, tune, xla  # noqa: E402
 from ukjax.bench.runner import GRAD_PARAMS, as_arrays, shard_plants  # noqa: E402
 from ukjax.sim import Config, with_hardware  # noqa: E402
 from ukjax.bench.harness import finish  # noqa: E402
@@ -58,9 +59,10 @@ def main(argv=None):
         theta = jnp.asarray([getattr(p, k) for k in GRAD_PARAMS], dtype)
         loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=a.B > 1)
         rloss = tune.objective_fn(rcfg, GRAD_PARAMS, batched=a.B > 1)
-        for mode, f in (("forward", jax.jit(loss)),
-                        ("reverse", jax.jit(jax.value_and_grad(rloss, has_aux=True))),
-                        ("jacfwd", jax.jit(lambda th, d, loss=loss: jax.jacfwd(lambda x: loss(x, d)[0])(th)))):
+        # xla.jit, as tune compiles its programs (512-bit vectors for wide batches, ukjax/xla.py)
+        for mode, f in (("forward", xla.jit(loss)),
+                        ("reverse", xla.jit(jax.value_and_grad(rloss, has_aux=True))),
+                        ("jacfwd", xla.jit(lambda th, d, loss=loss: jax.jacfwd(lambda x: loss(x, d)[0])(th)))):
             t0 = time.perf_counter()
             c = f.lower(theta, data).compile()
             comp = time.perf_counter() - t0
