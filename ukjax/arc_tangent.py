@@ -5,8 +5,8 @@ plant, one law); only its derivative is written here, for the case the tuning gr
 adaptive robust control (eqs. 15, 22, 26-29, Gamma_tilde of eq. 51 or 50) on a planar servo
 constraint (trajectory.PLANAR), the ideal actuator and the true plant (eqs. 5-7). JAX transposes
 this tangent for reverse mode, and it transposes into fewer operations than the tangent JAX
-derives from the stages: ``tune``'s checkpointed reverse-mode step 2-7% faster for 1-4 plants and
-10-18% from 16 up (benchmarks/RESULTS.md, issue 12's ninth round), with gradients equal to the
+derives from the stages: ``tune``'s checkpointed reverse-mode step 2-16% faster up to 16 plants
+and 13-18% at 64-256 (benchmarks/RESULTS.md, issue 12's ninth round), with gradients equal to the
 derived ones to 1e-10 over 1000 steps (tests/test_arc_tangent.py, which checks the tangent
 against jax.jvp of the stages in random directions, the floors of every norm included). Forward
 mode (jacfwd over six gains) ran 1.6-2.1x slower with it, so the rollout uses it only under
