@@ -27,7 +27,7 @@ from jax.custom_derivatives import SymbolicZero
 from . import robot
 from .control import gamma_tilde
 from .numerics import hypot_and_floor
-from .trajectory import path_and_derivatives
+from .trajectory import PLANAR, path_and_derivatives
 
 
 def _sum(xs):
@@ -98,10 +98,10 @@ def field_jvp(con, ctrl, parts, primals, tangents):
     # Upsilon = q_dot - (xd_dot - lam (q - x_d)), b = xd_ddot - lam (q_dot - xd_dot) (planar terms)
     e = tuple(q[i] - xd[i] for i in range(2))
     e_ = tuple(_add(q_[i], _neg(xd_[i])) for i in range(2))
-    ups = tuple(qd[i] - (xv[i] - lam * e[i]) for i in range(2))
     ups_ = tuple(_add(qd_[i], _neg(xv_[i]), _mul(e[i], lam_), _mul(lam, e_[i])) for i in range(2))
     dv = tuple(qd[i] - xv[i] for i in range(2))
-    b = tuple(xa[i] - lam * dv[i] for i in range(2))
+    # Upsilon and b as the law has them (the same ops: XLA merges them with the primal's)
+    _, b, ups = PLANAR.terms(con, q, qd, t, p)
     b_ = tuple(_add(xa_[i], _neg(_mul(dv[i], lam_)), _neg(_mul(lam, _add(qd_[i], _neg(xv_[i])))))
                for i in range(2))
     # Gamma = alpha . Gamma_tilde(||q_dot||)
