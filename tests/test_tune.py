@@ -106,6 +106,61 @@ def test_sample_plants_within_the_documented_distribution():
     assert np.array_equal(np.asarray(q.dm), dm) and not np.allclose(np.asarray(r.dm), dm)
 
 
+def test_sample_plants_draws_as_seven_separate_uniform_calls():
+    """sample_plants draws in one program (one vmapped uniform over seven keys); its bits are
+    those of seven jax.random.uniform calls and one randint made one by one, in f64 and f32."""
+    base = default_params("circle", dT1=0.1, x0=0.3)
+    d = tune.PlantDistribution(dm_max=0.7, dT_half=0.1, pos_half=0.02, vel_half=0.03)
+    for x64 in (True, False):
+        with jax.enable_x64(x64):
+            key = jax.random.fold_in(jax.random.PRNGKey(11), 1)
+            p = tune.sample_plants(key, base, 37, d)
+            dtype = jnp.result_type(float)
+            k = jax.random.split(key, 7)
+            half = [d.dT_half] * 2 + [d.pos_half] * 2 + [d.vel_half] * 2
+            want = {"dm": jax.random.uniform(k[0], (37,), dtype, 0.0, d.dm_max)}
+            for i, (f, h) in enumerate(zip(tune.SAMPLED[1:-1], half), start=1):
+                want[f] = getattr(base, f) + jax.random.uniform(k[i], (37,), dtype, -h, h)
+            want["noise_seed"] = jax.random.randint(jax.random.fold_in(key, 7), (37,), 0, 2 ** 24).astype(dtype)
+            for f, w in want.items():
+                got = np.asarray(getattr(p, f))
+                assert got.dtype == np.asarray(w).dtype and np.array_equal(got, np.asarray(w)), (x64, f)
+
+
+def test_dt_check_rows_are_the_rollouts_at_dt_and_half_dt():
+    """tune_and_evaluate's dt check (its dt / 2 rollout runs in whichever thread is free first,
+    J at dt is the nominal evaluation's): before and after, simulate at dt and at dt / 2."""
+    base, cfg = default_params("circle", t_s=0.2), Config(T=0.5)
+    rep = tune.tune_and_evaluate(cfg, base, ("k_c", "lam"), steps=2, lr=0.1)
+    assert rep.result.best_step > 0
+    for when, p in (("before", base), ("after", rep.params)):
+        J = simulate(cfg, p).metrics["objective"]
+        J2 = simulate(Config(T=0.5, dt=5e-4), p).metrics["objective"]
+        row = rep.dt_check[when]
+        assert row["objective"] == pytest.approx(J, rel=1e-12) and row["objective_half_dt"] == pytest.approx(J2, rel=1e-12)
+        assert row["rel_diff"] == pytest.approx(abs(J - J2) / J2, rel=1e-9)
+    assert rep.dt_check["before"]["objective"] == rep.before.nominal["objective"]
+    assert rep.dt_check == tune.dt_check(cfg, base, rep.params)
+
+
+def test_first_free_runs_its_job_once_in_the_first_thread_that_asks():
+    import threading
+    calls = []
+    job = tune._FirstFree(lambda: calls.append(threading.current_thread().name) or len(calls))
+    t = threading.Thread(target=job.take, name="first")
+    t.start()
+    t.join()
+    job.take()  # the second caller: nothing to do
+    assert calls == ["first"] and job.result == 1
+
+    def boom():
+        raise ValueError("half")
+    failing = tune._FirstFree(boom)
+    with pytest.raises(ValueError, match="half"):
+        failing.take()
+    failing.take()  # taken: not run again
+
+
 def test_reduce_batch_against_numpy():
     J = np.random.default_rng(1).gamma(2.0, size=23)
     k = int(np.ceil(tune.CVAR_FRACTION * 23))

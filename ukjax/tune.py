@@ -102,24 +102,29 @@ def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDist
     """n plants around ``base``: Params whose SAMPLED fields are (n,) arrays, the rest base's floats."""
     if n < 1:
         raise ValueError(f"the number of plants must be >= 1, got {n}")
-    k = jax.random.split(key, len(SAMPLED) - 1)  # noise_seed draws from its own key, below
-    dtype = jnp.result_type(float)
-
-    def u(i, lo, hi):
-        return jax.random.uniform(k[i], (n,), dtype, lo, hi)
-
-    h = dist
-    vals = {
-        "dm": u(0, 0.0, h.dm_max),
-        "dT1": base.dT1 + u(1, -h.dT_half, h.dT_half), "dT2": base.dT2 + u(2, -h.dT_half, h.dT_half),
-        "x0": base.x0 + u(3, -h.pos_half, h.pos_half), "y0": base.y0 + u(4, -h.pos_half, h.pos_half),
-        "vx0": base.vx0 + u(5, -h.vel_half, h.vel_half), "vy0": base.vy0 + u(6, -h.vel_half, h.vel_half),
-        # each plant its own measurement noise, seeded by the key (so by --seed): an integer
-        # below 2^24, exact in float32 too; used only when noise is on
-        "noise_seed": jax.random.randint(jax.random.fold_in(key, 7), (n,), 0, 2 ** 24).astype(dtype),
-    }
     check_distribution(base, dist)
-    return base._replace(**vals)
+    centre = {f: getattr(base, f) for f in SAMPLED[1:-1]}
+    return base._replace(**_draw_plants(key, centre, n, dist))
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _draw_plants(key, centre: dict, n: int, dist: PlantDistribution) -> dict:
+    """The draws of sample_plants as one small program (eagerly, its dozen random ops compile one
+    by one: about 1 s of a first `tune`). The seven uniform draws are one vmapped draw over their
+    keys, so XLA compiles one threefry for them; the bits are those of seven separate calls."""
+    keys = jax.random.split(key, len(SAMPLED) - 1)  # noise_seed draws from its own key, below
+    dtype = jnp.result_type(float)
+    h = dist
+    lo = jnp.asarray([0.0] + [-h.dT_half] * 2 + [-h.pos_half] * 2 + [-h.vel_half] * 2, dtype)
+    hi = jnp.asarray([h.dm_max] + [h.dT_half] * 2 + [h.pos_half] * 2 + [h.vel_half] * 2, dtype)
+    u = jax.vmap(lambda k, a, b: jax.random.uniform(k, (n,), dtype, a, b))(keys, lo, hi)
+    vals = {"dm": u[0]}  # dm ~ U(0, dm_max); the others are base + U(-half, half)
+    for i, f in enumerate(SAMPLED[1:-1], start=1):
+        vals[f] = centre[f] + u[i]
+    # each plant its own measurement noise, seeded by the key (so by --seed): an integer below
+    # 2^24, exact in float32 too; used only when noise is on
+    vals["noise_seed"] = jax.random.randint(jax.random.fold_in(key, 7), (n,), 0, 2 ** 24).astype(dtype)
+    return vals
 
 
 def check_distribution(base: Params, dist: PlantDistribution) -> None:
@@ -573,10 +578,18 @@ def dt_check(cfg: Config, before: Params, after: Params) -> dict:
     return {"before": _dt_row(cfg, before), "after": _dt_row(cfg, after)}
 
 
-def _dt_row(cfg: Config, p: Params) -> dict:
-    full = _nominal_cfg(cfg)  # as evaluate: compiled once
-    half = dataclasses.replace(full, record_every=0, dt=cfg.step / 2)
-    J, J2 = simulate(full, p).metrics["objective"], simulate(half, p).metrics["objective"]
+def _dt_row(cfg: Config, p: Params, J: Optional[float] = None) -> dict:
+    """The dt check of p; J: p's nominal objective where evaluate has it (the same rollout)."""
+    if J is None:
+        J = simulate(_nominal_cfg(cfg), p).metrics["objective"]  # as evaluate: compiled once
+    return _dt_row_from(J, _half_dt_objective(cfg, p))
+
+
+def _half_dt_objective(cfg: Config, p: Params) -> float:
+    return simulate(dataclasses.replace(_nominal_cfg(cfg), record_every=0, dt=cfg.step / 2), p).metrics["objective"]
+
+
+def _dt_row_from(J: float, J2: float) -> dict:
     return {"objective": J, "objective_half_dt": J2, "rel_diff": abs(J - J2) / max(abs(J2), 1e-300)}
 
 
@@ -605,6 +618,22 @@ def _alongside(job: Callable, main: Callable):
     if "err" in box:
         raise box["err"]
     return box["out"], out
+
+
+class _FirstFree:
+    """A job for whichever of two threads calls take() first; the other's take() returns at once.
+    The thread that runs it holds ``result`` (or raises its exception) before it goes on."""
+
+    def __init__(self, job: Callable):
+        import threading
+        self._job, self._lock, self._taken = job, threading.Lock(), False
+
+    def take(self) -> None:
+        with self._lock:
+            if self._taken:
+                return
+            self._taken = True
+        self.result = self._job()
 
 
 # --- settings and the whole job ---
@@ -706,13 +735,24 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     key = jax.random.PRNGKey(seed)
     plants = None if n_plants is None else sample_plants(jax.random.fold_in(key, 0), base, n_plants, dist)
 
+    # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: the
+    # tuning on a first run (compiling its step is the longer job), the evaluation on later ones
+    half_before = _FirstFree(lambda: _half_dt_objective(cfg, base))
+
     def start():  # what does not depend on the tuning: done while it runs (_alongside)
         held_out = sample_plants(jax.random.fold_in(key, 1), base, N_HELD_OUT, dist)
-        ev, row = evaluate(cfg, base, held_out), _dt_row(cfg, base)
-        return held_out, ev, row, (None if plants is None else objective_gradient(cfg, base, names))
+        ev = evaluate(cfg, base, held_out)
+        grad_base = None if plants is None else objective_gradient(cfg, base, names)
+        half_before.take()
+        return held_out, ev, grad_base
 
-    (held_out, before, dt_before, grad_base), res = _alongside(
-        start, lambda: tune(cfg, base, names, steps, lr, plants, flavour, progress=progress, mode=mode))
+    def main():
+        res = tune(cfg, base, names, steps, lr, plants, flavour, progress=progress, mode=mode)
+        half_before.take()
+        return res
+
+    (held_out, before, grad_base), res = _alongside(start, main)
+    dt_before = _dt_row_from(before.nominal["objective"], half_before.result)
     if res.best_step == 0:
         p_after = base  # exactly the starting point (no exp(log(x)) round trip)
     else:
@@ -721,7 +761,8 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     theta0 = np.asarray([getattr(base, n) for n in names], float)
     # dJ/dtheta = (dJ/du) / theta on the nominal plant
     grad = res.grad0 / theta0 if plants is None else grad_base
-    dt = {"before": dt_before, "after": dt_before if p_after is base else _dt_row(cfg, p_after)}
+    dt = {"before": dt_before,
+          "after": dt_before if p_after is base else _dt_row(cfg, p_after, after.nominal["objective"])}
     return TuneReport(names, base, p_after, res, before, after, np.asarray(grad), dt,
                       mode, n_plants, dist)
 
