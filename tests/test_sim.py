@@ -294,9 +294,13 @@ def test_scan_rules_pass_over_the_time_loop_once(monkeypatch):
         pytest.skip("this JAX has no batching.batch_jaxpr / ad.jvp_jaxpr")
     passes = {"batch": 0, "jvp": 0}
 
+    def is_step(closed):  # the RK4 step: it calls the loop's jitted field (loop.vector_field)
+        return any(e.primitive.name in ("jit", "pjit") and e.params.get("name") == "field_parts"
+                   for e in closed.jaxpr.eqns)
+
     def counting(kind, fn):
         def wrapped(closed, *a, **k):
-            if len(closed.jaxpr.eqns) > 100:  # the RK4 step, not the small helpers
+            if is_step(closed):  # not the field itself, nor the small helpers
                 passes[kind] += 1
             return fn(closed, *a, **k)
         return wrapped

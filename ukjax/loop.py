@@ -19,7 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuator, arc_tangent, control, robot
+from . import actuator, arc_tangent, control, robot, xla
 from .metrics import GridPoint
 from .numerics import computed_once, sincos_fused
 
@@ -70,16 +70,14 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
     parts = functools.partial(field_parts, ctrl)
     if written_tangent and arc_tangent.applies(con, ctrl, saturation):
         parts = arc_tangent.with_tangent(con, ctrl, parts)
+    # the stages (and the grid point) call one jitted function of (p, t, y): JAX traces it, and
+    # differentiates, batches and lowers its jaxpr, once instead of five times (a tune's train step
+    # traced in half the time; XLA inlines the calls: the same program)
+    parts = xla.jit(functools.wraps(field_parts)(parts))  # named field_parts in jaxprs and dumps
 
-    def field(t, y: LoopState, with_out: bool):
+    @xla.jit
+    def limited_parts(p, t, y: LoopState):  # the actuator stage with the limit p.U_max
         meas = sensor(p, y)
-        if saturation is None:
-            dy, tau = parts(p, t, y)
-            if not with_out:
-                return dy, None
-            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
-            U = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
-            return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), None)
         tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
         # the measured heading is the true one here: one sin/cos, computed once
         sc = computed_once(sincos_fused(y.q[2]), y.q[2])
@@ -88,7 +86,18 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
         force = robot.motor_force(p, y.q[2], U, sc)
         if anti_windup == "freeze":
             ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
-        dy = LoopState(y.q_dot, robot.plant_acceleration(p, t, y.q_dot, force), ctrl_dot)
+        return LoopState(y.q_dot, robot.plant_acceleration(p, t, y.q_dot, force), ctrl_dot), U, U_cmd
+
+    def field(t, y: LoopState, with_out: bool):
+        if saturation is None:
+            dy, tau = parts(p, t, y)
+            if not with_out:
+                return dy, None
+            meas = sensor(p, y)
+            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
+            U = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
+            return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), None)
+        dy, U, U_cmd = limited_parts(p, t, y)
         if not with_out:
             return dy, None
         return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)

@@ -107,7 +107,7 @@ def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDist
     return base._replace(**_draw_plants(key, centre, n, dist))
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3))
+@functools.partial(xla.jit, static_argnums=(2, 3))
 def _draw_plants(key, centre: dict, n: int, dist: PlantDistribution) -> dict:
     """The draws of sample_plants as one small program (eagerly, its dozen random ops compile one
     by one: about 1 s of a first `tune`). The seven uniform draws are one vmapped draw over their
