@@ -115,6 +115,8 @@ def test_sample_plants_draws_as_seven_separate_uniform_calls():
         with jax.enable_x64(x64):
             key = jax.random.fold_in(jax.random.PRNGKey(11), 1)
             p = tune.sample_plants(key, base, 37, d)
+            folded = tune.sample_plants(jax.random.PRNGKey(11), base, 37, d, fold=1)
+            assert all(np.array_equal(np.asarray(getattr(folded, f)), np.asarray(getattr(p, f))) for f in tune.SAMPLED)
             dtype = jnp.result_type(float)
             k = jax.random.split(key, 7)
             half = [d.dT_half] * 2 + [d.pos_half] * 2 + [d.vel_half] * 2
@@ -354,8 +356,8 @@ def test_diverged_training_plant_left_out_and_counted(tmp_path, capsys, monkeypa
     loss and counted per step in history.csv and summary.json; the others are still tuned."""
     sample = tune.sample_plants
 
-    def with_a_runaway(key, base, n, dist=tune.PlantDistribution()):
-        p = sample(key, base, n, dist)
+    def with_a_runaway(key, base, n, dist=tune.PlantDistribution(), fold=None):
+        p = sample(key, base, n, dist, fold)
         if n == 3:  # the training batch (the held-out batch has N_HELD_OUT plants)
             p = p._replace(x0=p.x0.at[1].set(1e5))
         return p

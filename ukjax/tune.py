@@ -98,20 +98,24 @@ class PlantDistribution(NamedTuple):
     vel_half: float = 0.05  # vx0, vy0 ~ base + U(-vel_half, vel_half) [m/s]
 
 
-def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDistribution()) -> Params:
-    """n plants around ``base``: Params whose SAMPLED fields are (n,) arrays, the rest base's floats."""
+def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDistribution(),
+                  fold: Optional[int] = None) -> Params:
+    """n plants around ``base``: Params whose SAMPLED fields are (n,) arrays, the rest base's floats.
+    fold: draw with ``jax.random.fold_in(key, fold)`` instead of key (the same plants)."""
     if n < 1:
         raise ValueError(f"the number of plants must be >= 1, got {n}")
     check_distribution(base, dist)
     centre = {f: getattr(base, f) for f in SAMPLED[1:-1]}
-    return base._replace(**_draw_plants(key, centre, n, dist))
+    return base._replace(**_draw_plants(key, fold, centre, n, dist))
 
 
-@functools.partial(xla.jit, static_argnums=(2, 3))
-def _draw_plants(key, centre: dict, n: int, dist: PlantDistribution) -> dict:
+@functools.partial(xla.jit, static_argnums=(1, 3, 4))
+def _draw_plants(key, fold: Optional[int], centre: dict, n: int, dist: PlantDistribution) -> dict:
     """The draws of sample_plants as one small program (eagerly, its dozen random ops compile one
     by one: about 1 s of a first `tune`). The seven uniform draws are one vmapped draw over their
     keys, so XLA compiles one threefry for them; the bits are those of seven separate calls."""
+    if fold is not None:
+        key = jax.random.fold_in(key, fold)
     keys = jax.random.split(key, len(SAMPLED) - 1)  # noise_seed draws from its own key, below
     dtype = jnp.result_type(float)
     h = dist
@@ -161,6 +165,8 @@ def _put(v, sharding):
     """v (the same value in every process) as a global array of ``sharding``: each process feeds
     only its own shards (jax.make_array_from_callback), so it works across processes."""
     if sharding.is_fully_addressable:
+        if isinstance(v, jax.Array) and len(v.devices()) == 1 and v.ndim:
+            v = np.asarray(v)  # sharded from the host: no slicing program to compile for it
         return jax.device_put(v, sharding)
     host = np.asarray(v)
     return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
@@ -733,14 +739,14 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     check_distribution(base, dist)
     mode = grad_mode(mode, n_plants)
     key = jax.random.PRNGKey(seed)
-    plants = None if n_plants is None else sample_plants(jax.random.fold_in(key, 0), base, n_plants, dist)
+    plants = None if n_plants is None else sample_plants(key, base, n_plants, dist, fold=0)
 
     # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: the
     # tuning on a first run (compiling its step is the longer job), the evaluation on later ones
     half_before = _FirstFree(lambda: _half_dt_objective(cfg, base))
 
     def start():  # what does not depend on the tuning: done while it runs (_alongside)
-        held_out = sample_plants(jax.random.fold_in(key, 1), base, N_HELD_OUT, dist)
+        held_out = sample_plants(key, base, N_HELD_OUT, dist, fold=1)
         ev = evaluate(cfg, base, held_out)
         grad_base = None if plants is None else objective_gradient(cfg, base, names)
         half_before.take()
