@@ -295,7 +295,7 @@ def test_scan_rules_pass_over_the_time_loop_once(monkeypatch):
     passes = {"batch": 0, "jvp": 0}
 
     def is_step(closed):  # the RK4 step: it calls the loop's jitted field (loop.vector_field)
-        return any(e.primitive.name in ("jit", "pjit") and e.params.get("name") == "field_parts"
+        return any(e.primitive.name in ("jit", "pjit") and e.params.get("name") == "ideal_parts"
                    for e in closed.jaxpr.eqns)
 
     def counting(kind, fn):

@@ -70,10 +70,13 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
     parts = functools.partial(field_parts, ctrl)
     if written_tangent and arc_tangent.applies(con, ctrl, saturation):
         parts = arc_tangent.with_tangent(con, ctrl, parts)
-    # the stages (and the grid point) call one jitted function of (p, t, y): JAX traces it, and
-    # differentiates, batches and lowers its jaxpr, once instead of five times (a tune's train step
-    # traced in half the time; XLA inlines the calls: the same program)
-    parts = xla.jit(functools.wraps(field_parts)(parts))  # named field_parts in jaxprs and dumps
+    # The four stages and the grid point call one jitted function of (p, t, y): JAX traces it,
+    # and differentiates, batches and lowers its jaxpr, once instead of five times (a tune's train
+    # step traces in half the time). XLA inlines the calls: the same program, the same values.
+
+    @xla.jit
+    def ideal_parts(p, t, y: LoopState):  # the ideal actuator: (dy, tau), as field_parts
+        return parts(p, t, y)
 
     @xla.jit
     def limited_parts(p, t, y: LoopState):  # the actuator stage with the limit p.U_max
@@ -90,7 +93,7 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
 
     def field(t, y: LoopState, with_out: bool):
         if saturation is None:
-            dy, tau = parts(p, t, y)
+            dy, tau = ideal_parts(p, t, y)
             if not with_out:
                 return dy, None
             meas = sensor(p, y)
