@@ -741,8 +741,8 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     key = jax.random.PRNGKey(seed)
     plants = None if n_plants is None else sample_plants(key, base, n_plants, dist, fold=0)
 
-    # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: the
-    # tuning on a first run (compiling its step is the longer job), the evaluation on later ones
+    # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: on a
+    # first run the tuning's (the evaluation compiles two programs), on later ones the evaluation's
     half_before = _FirstFree(lambda: _half_dt_objective(cfg, base))
 
     def start():  # what does not depend on the tuning: done while it runs (_alongside)
