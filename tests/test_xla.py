@@ -3,6 +3,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from ukjax import xla
 
 
@@ -153,6 +155,38 @@ def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
     assert f(jnp.ones(xla.WIDE_LANES)).tolist() == [3.0] * xla.WIDE_LANES
     f(jnp.ones(xla.WIDE_LANES + 1))  # the wide jit again: no third program
     assert seen == [xla.COMPILE_OPTIONS, dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)]
+
+
+def test_wide_false_never_compiles_the_wide_options(monkeypatch, tmp_path):
+    """xla.jit(fn, wide=False) (tune's held-out evaluation): a wide call compiles without
+    WIDE_OPTIONS, and so does the call through its kept trace (traces.cached)."""
+    import jax
+    import jax.numpy as jnp
+    from ukjax import traces
+    from ukjax.app.files import TraceFolder
+    monkeypatch.setattr(xla, "_options", None)
+    seen = []
+    real = jax.jit
+
+    def spy(fn, compiler_options=None, **kw):
+        seen.append(compiler_options)
+        return real(fn, compiler_options=compiler_options, **kw)
+
+    monkeypatch.setattr(jax, "jit", spy)
+    f = xla.jit(lambda x: x * 5.0, wide=False)
+    assert f.wide is False and xla.jit(lambda x: x).wide is None
+    assert f(jnp.ones(xla.WIDE_LANES)).tolist() == [5.0] * xla.WIDE_LANES
+    assert seen == [xla.COMPILE_OPTIONS]
+    monkeypatch.setattr(traces, "_store", None)
+    traces.configure(TraceFolder(str(tmp_path / "traces")))
+    try:
+        g = traces.cached("wide_false_test", xla.jit(lambda x: x * 7.0, wide=False))
+        assert g(jnp.ones(2 * xla.WIDE_LANES)).tolist() == [7.0] * (2 * xla.WIDE_LANES)
+    finally:
+        traces.configure(None)
+    assert all(o == xla.COMPILE_OPTIONS for o in seen if o is not None) and len(seen) >= 2
+    with pytest.raises(ValueError, match="wide must be None or False"):
+        xla.jit(lambda x: x, wide=True)
 
 
 def test_a_refused_wide_option_drops_only_itself(monkeypatch):

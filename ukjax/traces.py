@@ -156,13 +156,13 @@ def key(name: str, static, args: tuple) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _load(blob: bytes, args: tuple):
+def _load(blob: bytes, args: tuple, wide=None):
     try:
         exp = pickle.loads(blob)
         leaves, tree = jax.tree.flatten((args, {}))  # Exported keeps (args, kwargs)
         if exp.in_tree != tree or tuple(exp.in_avals) != tuple(jax.typeof(x) for x in leaves):
             return None
-        return xla.jit(exp.call)
+        return xla.jit(exp.call, wide=wide)
     except Exception:  # truncated or foreign: trace afresh
         return None
 
@@ -231,7 +231,8 @@ def _find(name: str, fn: Callable, static, args: tuple) -> Callable:
         return fn
     entry = f"{name}-{k[:40]}.trace"
     blob = _store.read(entry)
-    f = None if blob is None else _load(blob, args)
+    wide = fn.wide if isinstance(fn, xla.Jit) else None  # the call through the trace compiles as fn would
+    f = None if blob is None else _load(blob, args, wide)
     if f is None:
         try:
             exp = jax.export.export(_as_jitted(fn))(*args)
@@ -240,7 +241,7 @@ def _find(name: str, fn: Callable, static, args: tuple) -> Callable:
         blob = _dump(exp)
         if blob is not None:
             _store.write(entry, blob)
-        f = xla.jit(exp.call)
+        f = xla.jit(exp.call, wide=wide)
     return f
 
 

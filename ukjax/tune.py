@@ -543,7 +543,10 @@ def _metrics_and_objective(cfg: Config, p: Params) -> dict:
 
 def _eval_fn(cfg: Config):
     if cfg not in _EVAL_CACHE:
-        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
+        # never the wide options: tune runs this program twice, and with 512-bit vectors its
+        # compile took 2.1-2.3 s against 1.4-1.8 s for the same run time (64 plants, 20 s)
+        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)),
+                                   wide=False)
     return _EVAL_CACHE[cfg]
 
 

@@ -129,9 +129,14 @@ class Jit:
     and the call is retried without them: the same program, compiled as JAX compiles it (a
     refused WIDE_OPTIONS key drops only WIDE_OPTIONS)."""
 
-    def __init__(self, fn, kw):
-        self._fn, self._kw, self._nested = fn, kw, None
+    def __init__(self, fn, kw, wide=None):
+        self._fn, self._kw, self._nested, self._wide = fn, kw, None, wide
         self._jitted, self._options = {}, {}  # by wide (bool)
+
+    @property
+    def wide(self):
+        """None: wide options by the arguments' lanes (the default); False: never."""
+        return self._wide
 
     def jitted(self, wide: bool = False):
         if wide not in self._jitted:
@@ -149,7 +154,7 @@ class Jit:
             if self._nested is None:
                 self._nested = jax.jit(self._fn, **self._kw)
             return self._nested(*args, **kwargs)
-        wide = lanes(leaves) >= WIDE_LANES
+        wide = self._wide is None and lanes(leaves) >= WIDE_LANES
         while True:  # at most twice more: without the refused wide option, then without any
             try:
                 return self.jitted(wide)(*args, **kwargs)
@@ -160,7 +165,7 @@ class Jit:
             self._jitted, self._options = {}, {}
 
     def __getattr__(self, name):
-        if name.startswith("__") or name in ("_fn", "_kw", "_jitted", "_options", "_nested"):
+        if name.startswith("__") or name in ("_fn", "_kw", "_jitted", "_options", "_nested", "_wide"):
             raise AttributeError(name)
         return getattr(self.jitted(), name)
 
@@ -175,6 +180,10 @@ def _drop_refused(message: str) -> None:
         _options = {}
 
 
-def jit(fn, **kw):
-    """jax.jit for ukjax's own programs: the same, with COMPILE_OPTIONS where they apply."""
-    return Jit(fn, kw)
+def jit(fn, wide=None, **kw):
+    """jax.jit for ukjax's own programs: the same, with COMPILE_OPTIONS where they apply.
+    wide=False: never WIDE_OPTIONS (a program run once or twice, whose compile would cost more
+    than the wider vectors save)."""
+    if wide not in (None, False):
+        raise ValueError(f"wide must be None or False, got {wide!r}")
+    return Jit(fn, kw, wide)
