@@ -12,8 +12,9 @@ import os
 
 from .. import specs
 from ..params import default_params
-from ..sim import Config, simulate
+from ..sim import Config
 from . import common, files
+from .report import simulate_groups
 
 U_MAX = 24.0
 NOISE = dict(noise_q=1e-4, noise_v=1e-3)   # encoder-like: 0.1 mm, 1 mm/s
@@ -43,20 +44,16 @@ def runs(T: float = 20.0, progress=None) -> dict:
     """{(Tc, controller, kind): simulate's Result} on the circle; kind 'default' (the paper's ARC
     gains, our PID defaults), 'default+freeze' (the same with the freeze anti-windup) or 'tuned'
     (the shipped gains); plus the unlimited continuous defaults under (0.0, controller, 'default')."""
-    out = {}
-    for c in ("arc", "pid"):
-        cfg = Config(trajectory="circle", controller=c, T=T, record_every=10)
-        out[(0.0, c, "default")] = simulate(cfg, default_params("circle"))
+    groups = [(None, [((0.0, c, "default"), Config(trajectory="circle", controller=c, T=T, record_every=10),
+                       default_params("circle")) for c in ("arc", "pid")])]
     for Tc in PERIODS:
         for c in ("arc", "pid"):
-            if progress:
-                progress(f"hardware limits: {c.upper()}, Tc = {Tc * 1e3:g} ms")
             cfg = Config(trajectory="circle", controller=c, T=T, control_period=Tc, delay=DELAY,
                          record_every=max(1, int(round(Tc / 1e-3))))
             hw = dict(U_max=U_MAX, **NOISE)
-            out[(Tc, c, "default")] = simulate(cfg, default_params("circle", **hw))
-            out[(Tc, c, "default+freeze")] = simulate(dataclasses.replace(cfg, anti_windup="freeze"),
-                                                      default_params("circle", **hw))
+            jobs = [((Tc, c, "default"), cfg, default_params("circle", **hw)),
+                    ((Tc, c, "default+freeze"), dataclasses.replace(cfg, anti_windup="freeze"),
+                     default_params("circle", **hw))]
             tuned = _tuned(c, Tc)
             if tuned is not None:
                 values, settings = tuned
@@ -64,8 +61,10 @@ def runs(T: float = 20.0, progress=None) -> dict:
                     raise ValueError(f"shipped gains {tuned_name(c, Tc)} were tuned under other settings: {settings}")
                 cfg_t = dataclasses.replace(cfg, saturation=settings["saturation"], anti_windup=settings["anti_windup"])
                 kind = "tuned" + ("+freeze" if settings["anti_windup"] == "freeze" else "")
-                out[(Tc, c, kind)] = simulate(cfg_t, default_params("circle", **dict(values, **hw)))
-    return out
+                jobs.append(((Tc, c, kind), cfg_t, default_params("circle", **dict(values, **hw))))
+            groups.append((f"hardware limits: {c.upper()}, Tc = {Tc * 1e3:g} ms", jobs))
+    # the runs of one (Tc, controller) share their programs: one group, two groups at a time
+    return simulate_groups(groups, progress)
 
 
 def _fmt(v):

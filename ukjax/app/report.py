@@ -218,6 +218,38 @@ def reproduce_configs(T=20.0, dt=None):
     return runs
 
 
+def simulate_groups(groups, progress=None) -> dict:
+    """{key: simulate(cfg, p)} for ``groups`` = [(what, [(key, cfg, p), ...]), ...].
+
+    The groups run in two threads when this is the only process: on a first run each compiles
+    its own programs while the other's compile or run, on two cores (a first `reproduce`'s
+    simulations are mostly compiles). The jobs of one group run one after the other, so put the
+    runs that share a program (a Config) in one group: it is compiled once. ``what`` (None: no
+    line) goes to ``progress`` as its group starts. The results, and their order, are those of
+    running the jobs one by one in the order given.
+    """
+    import threading
+    lock = threading.Lock()
+
+    def run(what, jobs):
+        if progress and what:
+            with lock:  # one line at a time (app/progress.py's counter)
+                progress(what)
+        return [(k, simulate(cfg, p)) for k, cfg, p in jobs]
+
+    if jax.process_count() > 1 or len(groups) < 2:
+        done = [run(what, jobs) for what, jobs in groups]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+        ex = ThreadPoolExecutor(2, thread_name_prefix="ukjax-sim")
+        try:
+            futures = [ex.submit(run, what, jobs) for what, jobs in groups]
+            done = [f.result() for f in futures]
+        finally:  # on an error (or Ctrl-C) the groups not started are dropped
+            ex.shutdown(wait=False, cancel_futures=True)
+    return {k: res for pairs in done for k, res in pairs}
+
+
 def reproduce_tables(T=20.0, dt=None, progress=None):
     """Run circle and square with ARC and PID (paper defaults). Returns (table, records, configs).
 
@@ -225,16 +257,14 @@ def reproduce_tables(T=20.0, dt=None, progress=None):
     """
     table, records, cfgs = {}, {}, {}
     runs = reproduce_configs(T, dt)
-    for traj in ("circle", "square"):
-        table[traj], records[traj] = {}, {}
-        for ctrl in ("arc", "pid"):
-            cfg, p = runs[traj, ctrl]
-            if progress:  # one line per stage on stderr (app/progress.py)
-                progress(f"{traj}, {ctrl.upper()}: simulate {cfg.n_steps * cfg.step:g} s")
-            res = simulate(cfg, p)
-            table[traj][ctrl] = res.metrics
-            records[traj][ctrl] = dict(res.record, t_s=float(p.t_s))
-            cfgs[traj] = cfg
+    groups = [(f"{traj}, {ctrl.upper()}: simulate {cfg.n_steps * cfg.step:g} s", [((traj, ctrl), cfg, p)])
+              for (traj, ctrl), (cfg, p) in runs.items()]
+    results = simulate_groups(groups, progress)  # one line per stage on stderr (app/progress.py)
+    for (traj, ctrl), (cfg, p) in runs.items():
+        res = results[traj, ctrl]
+        table.setdefault(traj, {})[ctrl] = res.metrics
+        records.setdefault(traj, {})[ctrl] = dict(res.record, t_s=float(p.t_s))
+        cfgs[traj] = cfg
     return table, records, cfgs
 
 
