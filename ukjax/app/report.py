@@ -239,14 +239,29 @@ def simulate_groups(groups, progress=None) -> dict:
 
     if jax.process_count() > 1 or len(groups) < 2:
         done = [run(what, jobs) for what, jobs in groups]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-        ex = ThreadPoolExecutor(2, thread_name_prefix="ukjax-sim")
-        try:
-            futures = [ex.submit(run, what, jobs) for what, jobs in groups]
-            done = [f.result() for f in futures]
-        finally:  # on an error (or Ctrl-C) the groups not started are dropped
-            ex.shutdown(wait=False, cancel_futures=True)
+    else:  # two daemon workers taking the groups in order (Ctrl-C does not wait for them)
+        import queue
+        todo, done, errors = queue.SimpleQueue(), [None] * len(groups), []
+        for i in range(len(groups)):
+            todo.put(i)
+
+        def worker():
+            while not errors:
+                try:
+                    i = todo.get_nowait()
+                except queue.Empty:
+                    return
+                try:
+                    done[i] = run(*groups[i])
+                except BaseException as e:  # raised below, in the caller's thread
+                    errors.append(e)
+        workers = [threading.Thread(target=worker, name=f"ukjax-sim-{j}", daemon=True) for j in range(2)]
+        for t in workers:
+            t.start()
+        for t in workers:
+            t.join()
+        if errors:
+            raise errors[0]
     return {k: res for pairs in done for k, res in pairs}
 
 
