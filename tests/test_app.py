@@ -10,7 +10,7 @@ import pytest
 from ukjax import bounds as core_bounds
 from ukjax import default_params
 from ukjax.app import bounds as app_bounds
-from ukjax.app import files, report
+from ukjax.app import files, report, runs
 
 
 @pytest.fixture
@@ -197,7 +197,7 @@ def test_reproduce_short(tmp_path, capsys, umask):
 
 
 def test_simulate_groups_gives_the_runs_one_by_one_in_order():
-    """report.simulate_groups (reproduce's simulations, two groups at a time): each Result is
+    """app.runs.simulate_groups (reproduce's simulations, two groups at a time): each Result is
     the one simulate gives alone, bit for bit, the keys in the order given, one progress line
     per named group; an error in a group is raised."""
     from ukjax.sim import Config, simulate
@@ -209,7 +209,7 @@ def test_simulate_groups_gives_the_runs_one_by_one_in_order():
     groups = [("arc", [(k, *jobs[k]) for k in (("arc", 0), ("arc", 1))]),
               ("pid", [(("pid", 0), *jobs["pid", 0])]), (None, [(("sq", 0), *jobs["sq", 0])])]
     lines = []
-    out = report.simulate_groups(groups, lines.append)
+    out = runs.simulate_groups(groups, lines.append)
     assert list(out) == list(jobs) and sorted(lines) == ["arc", "pid"]
     for k, (cfg, pk) in jobs.items():
         want = simulate(cfg, pk)
@@ -218,4 +218,4 @@ def test_simulate_groups_gives_the_runs_one_by_one_in_order():
             assert all(np.array_equal(out[k].record[f], want.record[f]) for f in want.record), k
     bad = [("ok", [("a", Config(T=0.3), p)]), ("bad", [("b", Config(T=0.3), p._replace(t_s=5.0))])]
     with pytest.raises(ValueError, match="t_s must be smaller than T"):
-        report.simulate_groups(bad)
+        runs.simulate_groups(bad)

@@ -14,7 +14,7 @@ from .. import specs
 from ..params import default_params
 from ..sim import Config
 from . import common, files
-from .report import simulate_groups
+from .runs import simulate_groups
 
 U_MAX = 24.0
 NOISE = dict(noise_q=1e-4, noise_v=1e-3)   # encoder-like: 0.1 mm, 1 mm/s
