@@ -1,6 +1,5 @@
 """Rollout vs an independent solve_ivp reference, transforms (vmap, jit cache), divergence,
 gradients vs central differences, also at exactly zero error."""
-import dataclasses
 
 import numpy as np
 import jax

@@ -132,16 +132,9 @@ def test_lanes_counts_the_rows_one_device_holds():
     assert xla.lanes(x) == 128  # a shard's rows, not the global batch
 
 
-def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
-    """A call with at least WIDE_LANES rows per device compiles with WIDE_OPTIONS; a narrower one
-    (and one without the CPU defaults) without them."""
+def _spy_compile_options(monkeypatch) -> list:
+    """The compiler_options of every jax.jit built from now on, in order (a list, filled as it goes)."""
     import jax
-    import jax.numpy as jnp
-    monkeypatch.setattr(xla, "_options", None)
-    assert xla.compile_options({}, wide=True) == dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)
-    monkeypatch.setattr(xla, "_options", None)
-    assert xla.compile_options({"UKJAX_XLA_DEFAULTS": "0"}, wide=True) is None
-    monkeypatch.setattr(xla, "_options", None)
     seen = []
     real = jax.jit
 
@@ -150,6 +143,19 @@ def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
         return real(fn, compiler_options=compiler_options, **kw)
 
     monkeypatch.setattr(jax, "jit", spy)
+    return seen
+
+
+def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
+    """A call with at least WIDE_LANES rows per device compiles with WIDE_OPTIONS; a narrower one
+    (and one without the CPU defaults) without them."""
+    import jax.numpy as jnp
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({}, wide=True) == dict(xla.COMPILE_OPTIONS, **xla.WIDE_OPTIONS)
+    monkeypatch.setattr(xla, "_options", None)
+    assert xla.compile_options({"UKJAX_XLA_DEFAULTS": "0"}, wide=True) is None
+    monkeypatch.setattr(xla, "_options", None)
+    seen = _spy_compile_options(monkeypatch)
     f = xla.jit(lambda x: x * 3.0)
     assert f(jnp.ones(xla.WIDE_LANES - 1)).tolist() == [3.0] * (xla.WIDE_LANES - 1)
     assert f(jnp.ones(xla.WIDE_LANES)).tolist() == [3.0] * xla.WIDE_LANES
@@ -160,19 +166,11 @@ def test_wide_options_only_for_wide_calls_and_off_by_the_switch(monkeypatch):
 def test_wide_false_never_compiles_the_wide_options(monkeypatch, tmp_path):
     """xla.jit(fn, wide=False) (tune's held-out evaluation): a wide call compiles without
     WIDE_OPTIONS, and so does the call through its kept trace (traces.cached)."""
-    import jax
     import jax.numpy as jnp
     from ukjax import traces
     from ukjax.app.files import TraceFolder
     monkeypatch.setattr(xla, "_options", None)
-    seen = []
-    real = jax.jit
-
-    def spy(fn, compiler_options=None, **kw):
-        seen.append(compiler_options)
-        return real(fn, compiler_options=compiler_options, **kw)
-
-    monkeypatch.setattr(jax, "jit", spy)
+    seen = _spy_compile_options(monkeypatch)
     f = xla.jit(lambda x: x * 5.0, wide=False)
     assert f.wide is False and xla.jit(lambda x: x).wide is None
     assert f(jnp.ones(xla.WIDE_LANES)).tolist() == [5.0] * xla.WIDE_LANES

@@ -7,7 +7,6 @@ commands that made them (ukjax/gains/COMMANDS.md); reproduce only simulates them
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 from .. import specs
