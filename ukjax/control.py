@@ -25,7 +25,7 @@ from .trajectory import path_and_derivatives
 
 class Controller(NamedTuple):
     """A controller as pure functions (see the module docstring). gamma: ARC's Gamma_tilde form
-    ('eq51' or 'eq50'; what loop.py's written-out tangent of the ARC loop reads), None for others."""
+    ('eq51' or 'eq50'; what arc_tangent's written-out tangent of the ARC loop reads), None for others."""
     init: Callable
     apply: Callable
     adaptive: Callable
