@@ -109,3 +109,30 @@ def test_rollout_figures_drawn_aside_are_the_same_files(tmp_path):
     assert names == sorted(os.listdir(there)) and len(names) == len(numbers)
     for n in names:
         assert (here / n).read_bytes() == (there / n).read_bytes(), n
+
+
+class _Main:
+    def __init__(self, file=None, spec=None):
+        if file is not None:
+            self.__file__ = file
+        self.__spec__ = spec
+
+
+def test_safe_main_only_for_mains_a_worker_may_import():
+    import types
+    assert aside.safe_main(_Main("/venv/bin/ukjax")) and aside.safe_main(_Main("C:/venv/Scripts/ukjax.exe"))
+    assert aside.safe_main(_Main("/venv/bin/pytest")) and aside.safe_main(_Main())  # python -c
+    assert aside.safe_main(_Main(spec=types.SimpleNamespace(name="pytest.__main__")))
+    assert not aside.safe_main(_Main("/home/me/my_study.py"))  # a user's script: run inline
+    assert not aside.safe_main(_Main(spec=types.SimpleNamespace(name="my_study")))
+    assert aside.safe_main()  # this test run's own (pytest, or an xdist worker)
+
+
+def test_a_job_that_cannot_be_sent_is_done_here(tmp_path):
+    path = tmp_path / "log"
+    with aside.Drawer() as d:
+        d.submit(_append, str(path), 0)
+        d.submit(lambda: _append(str(path), "lambda"))  # a lambda does not pickle
+    rows = _lines(path)
+    assert [r[1] for r in rows] == ["0", "lambda"]
+    assert rows[0][0] != str(os.getpid()) and rows[1][0] == str(os.getpid())

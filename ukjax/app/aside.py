@@ -19,9 +19,10 @@ not done run in this process. If this process dies, the worker reads the end of 
 exits. With ``inline``, on a one-core machine, or where no process can be started, each job runs
 in this process when it is submitted: the same files either way.
 
-Spawning imports the caller's ``__main__`` module in the worker, so only the CLI uses a process
-(its ``__main__`` is the ``ukjax`` script, or pytest's); the library functions draw in their own
-process unless given a Drawer.
+Spawning imports the caller's ``__main__`` module in the worker (multiprocessing's rule), which
+runs a script's top level again unless it is guarded. So only the CLI uses a process, and only
+when ``safe_main()``: its ``__main__`` is the ``ukjax`` script, pytest, or none (``python -c``);
+the library functions draw in their own process unless given a Drawer.
 """
 from __future__ import annotations
 
@@ -29,6 +30,28 @@ import os
 import queue
 import threading
 from typing import Callable
+
+
+#: scripts whose ``__main__`` a spawned worker may import: the console scripts (guarded by
+#: ``if __name__ == "__main__"``, as pip writes them) of ukjax and pytest
+SAFE_MAINS = ("ukjax", "pytest", "py.test")
+
+
+def safe_main(main=None) -> bool:
+    """Whether a spawned worker may import this process's ``__main__`` (default: sys.modules')."""
+    import sys
+    main = sys.modules.get("__main__") if main is None else main
+    spec = getattr(main, "__spec__", None)
+    if spec is not None:  # run with -m: the worker imports the module by name
+        return spec.name.split(".")[0] in SAFE_MAINS
+    path = getattr(main, "__file__", None)
+    if path is None:  # python -c, an interactive session, an embedding: nothing is imported
+        return True
+    name = os.path.basename(path)
+    for suffix in (".exe", "-script.py", "-script.pyw"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    return name in SAFE_MAINS
 
 
 class Drawer:
@@ -78,7 +101,8 @@ class Drawer:
                 return
             try:
                 self._jobs_w.send(job)
-            except (OSError, ValueError):  # the worker is gone: wait() draws what is left
+            except Exception:  # the worker is gone, or a job does not pickle: closing the pipe
+                self._jobs_w.close()  # ends the worker after what it has; wait() draws the rest here
                 return
 
     def wait(self) -> None:

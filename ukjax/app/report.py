@@ -283,7 +283,7 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progre
         with folder.staging() as stage:
             # the sweep keeps its own folder (its chunks resume); the rest appears together. The
             # rollout figures are drawn in a second process (aside.py), stopped before the stage goes
-            with aside.Drawer() as drawer:
+            with aside.Drawer(inline=not aside.safe_main()) as drawer:
                 run_reproduce(stage, T=T, dt=dt, with_sweep=not no_sweep, progress=stages,
                               sweep_dir=os.path.join(out, "sweep_fig8_9"), drawer=drawer)
             folder.commit(stage, extra=["sweep_fig8_9"] if not no_sweep else [])
