@@ -306,13 +306,11 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
     figs = []
     if progress:
         progress("Table 2 and Figs. 2-7, 10-13")
+    # with a drawer, drawn in its process while the sweep and the rest run; else here, now
+    draw = drawer.submit if drawer is not None else (lambda fn, *args: fn(*args))
     for traj in ("circle", "square"):
-        if drawer is not None:  # drawn in the drawer's process while the sweep and the rest run
-            c = cfgs[traj]
-            drawer.submit(draw_rollout_figures, out, records[traj], c.trajectory_name, c.n_steps * c.step,
-                          "", FIG_NUMBERS[traj])
-        else:
-            write_rollout_figures(out, records[traj], cfgs[traj], numbers=FIG_NUMBERS[traj])
+        c = cfgs[traj]
+        draw(draw_rollout_figures, out, records[traj], c.trajectory_name, c.n_steps * c.step, "", FIG_NUMBERS[traj])
         figs += list(FIG_NUMBERS[traj].values())
     extra_sections = []
     if with_sweep:
