@@ -51,7 +51,8 @@ LR, CLIP_NORM, LOG_RANGE, GRAD_LIMIT, MAX_BAD_STEPS = 0.05, 10.0, 20.0, 1e6, 5
 B1, B2, ADAM_EPS = 0.9, 0.999, 1e-8
 #: objective.py's references and default weights
 E_REF, ESS_REF, U_REF, U_PEAK_REF = 1e-3, 1e-4, 10.0, 100.0
-WEIGHTS = {"w_e": 1.0, "w_ss": 1.0, "w_u": 1.0, "w_alpha": 0.0, "w_peak": 0.0, "w_sat": 1.0}
+#: (w_tv's U_tv term counts only on hardware; this peer runs the continuous loop without a limit)
+WEIGHTS = {"w_e": 1.0, "w_ss": 1.0, "w_u": 1.0, "w_alpha": 0.0, "w_peak": 0.0, "w_sat": 1.0, "w_tv": 1.0}
 #: the circle defaults of ukjax.params (default_params('circle')) that the numba kernel reads
 CIRCLE = {"m": 60.0, "dm": 0.5, "I": 2.0, "L": 0.3, "T1": 1.5, "T2": 38.0, "dT1": 0.0, "dT2": 0.0,
           "fx": 0.0, "fy": 0.0, "ftheta": 0.0, "Omega": 1.4, "k_c": 8.0, "eps": 1e-3, "k_a": 2.0,

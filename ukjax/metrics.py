@@ -8,8 +8,13 @@ Trapezoidal rule on the step grid with t = 0 included (NOTES.md):
 With an actuator limit (issue 10) the voltage metrics are those of the applied voltages, and
 U_cmd_peak (largest commanded |U|), sat_frac (fraction of grid points, or of control periods
 when sampled, with a saturated wheel), U_excess2 (mean of sum_i relu(|U_cmd,i| - U_max)^2, the
-tuning penalty) and chattering (see CHATTER_FLIPS) say what the limit did; U_peak_ss is the
-applied peak over t >= t_s. t_settle is the first grid time after which ||e|| stays within
+tuning penalty) say what the limit did; U_peak_ss is the applied peak over t >= t_s.
+U_rms = sqrt(mean_i U_i_rms^2) (the wheels together). U_tv is the total variation of the applied
+voltages after t_s per second, mean over the wheels: sum |U_i(k) - U_i(k-1)| over consecutive
+observations at or after t_s (every held sample in sampled mode, every grid point in continuous
+mode), divided by 3 (T - t_s) [V/s]. chattering (CHATTER_FRACTION) and lost (LOST_FRACTION) are
+flags read from these; hardware says whether the run has a voltage limit or sampled control
+(the objective's voltage-activity term counts only then). t_settle is the first grid time after which ||e|| stays within
 settle_band until T (0 if it never leaves the band; T, with settled = false, if it is outside at
 T); overshoot is the largest ||e|| after the error first enters the band. In sampled mode the voltage metrics are exact for the holds:
 U_i_rms = sqrt(sum_k U_i,k^2 Tc / T), no command at t = T.
@@ -28,17 +33,26 @@ from .integrate import Observer
 from .numerics import safe_div, safe_hypot, safe_sqrt
 
 METRIC_NAMES = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max",
-                "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "alpha_max",
+                "U_A_rms", "U_B_rms", "U_C_rms", "U_rms", "U_tv", "U_peak", "alpha_max",
                 "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2", "t_settle", "overshoot",
-                "settled", "chattering", "diverged")
+                "settled", "chattering", "lost", "hardware", "diverged")
 #: Boolean metrics (the rest are floats).
-FLAG_METRICS = ("settled", "chattering", "diverged")
+FLAG_METRICS = ("settled", "chattering", "lost", "hardware", "diverged")
+#: Metrics every rollout returns, whatever it was asked for (from the result code and the config).
+ALWAYS = ("hardware", "diverged")
 
-#: A continuous run is flagged ``chattering`` when, at least this many times, a wheel's command
-#: moves by U_max or more between two consecutive grid points with one of them beyond the limit:
-#: the applied voltage then switches across its range faster than dt, and grid-sampled voltage
-#: figures depend on the integrator (the state does not).
-CHATTER_FLIPS = 3
+#: A run ``chatters`` when, after t_s, its applied wheel voltages move on average by more than
+#: this fraction of their peak (at least CHATTER_FLOOR_V) at every control update:
+#: U_tv * Tc > CHATTER_FRACTION * max(U_peak_ss, CHATTER_FLOOR_V), with Tc = dt for continuous
+#: control. Such a voltage reverses across a good part of its range every few updates; its
+#: metrics then depend on rounding (a single run and the same run in a batch differ).
+CHATTER_FRACTION = 0.1
+CHATTER_FLOOR_V = 1.0
+#: A run is ``lost`` when its largest tracking error after t_s exceeds this fraction of the
+#: path's size (half the longest side of the desired path's bounding box over [0, T], at least
+#: LOST_MIN_SIZE): it left the path rather than tracked it badly. Diverged runs are lost too.
+LOST_FRACTION = 0.2
+LOST_MIN_SIZE = 0.05  # [m]
 
 
 class GridPoint(NamedTuple):
@@ -63,7 +77,8 @@ class Acc(NamedTuple):
     t_out: jax.Array = None     # last grid time with ||e|| > settle_band (-1: never)
     entered: jax.Array = None   # ||e|| has been <= settle_band at some grid point
     overshoot: jax.Array = None  # max ||e|| after it first entered the band
-    lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2, flips, last commands)
+    lim: Optional[tuple] = None  # with a limit: (max |U_cmd|, count saturated, integral of excess^2)
+    tv: Optional[tuple] = None   # (sum of |U_i(k) - U_i(k-1)| after t_s over the wheels, last U, last in t >= t_s)
 
 
 #: The metrics each accumulator serves (``table2`` keeps an accumulator only for a metric it needs).
@@ -71,19 +86,24 @@ class Acc(NamedTuple):
 SERVES = {
     "ex2": ("e_x_rms", "e_rms"), "ey2": ("e_y_rms", "e_rms"), "u2": ("U_A_rms", "U_B_rms", "U_C_rms"),
     "ess2": ("e_ss_rms",), "e_max": ("e_max",), "alpha_max": ("alpha_max",),
-    "u_peak": ("U_peak", "U_cmd_peak"), "u_peak_ss": ("U_peak_ss",), "t_out": ("t_settle", "settled"),
+    "u2_all": ("U_rms",),
+    "u_peak": ("U_peak", "U_cmd_peak"), "u_peak_ss": ("U_peak_ss", "chattering"), "t_out": ("t_settle", "settled"),
     "entered": ("overshoot",), "overshoot": ("overshoot",),
-    "lim": ("U_cmd_peak", "sat_frac", "U_excess2", "chattering"),
+    "lim": ("U_cmd_peak", "sat_frac", "U_excess2"), "tv": ("U_tv", "chattering"), "e_max_lost": ("lost",),
 }
+#: Pseudo-accumulators: metrics read from another accumulator.
+_ALIASES = {"u2_all": "u2", "e_max_lost": "e_max"}
 
 
 def check_needs(needs) -> tuple:
     """``needs`` as a sorted tuple of metric names; ValueError for a name that is not a metric.
-    'diverged' comes from the rollout's result code and is always there, so it is not listed."""
+    'diverged' (the rollout's result code) and 'hardware' (the config) are always there, so they
+    are not listed."""
     needs = tuple(sorted(set(needs)))
-    bad = [n for n in needs if n not in METRIC_NAMES or n == "diverged"]
+    bad = [n for n in needs if n not in METRIC_NAMES or n in ALWAYS]
     if bad:
-        raise ValueError(f"unknown metric {bad[0]!r}; known: {', '.join(METRIC_NAMES[:-1])}")
+        known = ", ".join(n for n in METRIC_NAMES if n not in ALWAYS)
+        raise ValueError(f"unknown metric {bad[0]!r}; known: {known}")
     return needs
 
 
@@ -103,7 +123,7 @@ def _max_abs(U):
 
 
 def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
-           needs: Optional[tuple] = None) -> Observer:
+           needs: Optional[tuple] = None, path_size=LOST_MIN_SIZE) -> Observer:
     """The Table-2 observer for parameters p (t_s, alpha0, U_max) and step h [s].
 
     Args:
@@ -114,6 +134,7 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
       needs: the metrics the run must return (None: all; see check_needs). Only the
         accumulators they read are kept (SERVES): a gradient's rollout carries, updates and
         differentiates no more than its objective reads.
+      path_size: the desired path's size [m] (see LOST_FRACTION).
     update(acc, k, t, y, g: GridPoint, last) adds grid point k; sample(acc, j, t_j, U, U_cmd)
     adds hold j; finalize(acc, n, h) -> metrics dict (METRIC_NAMES, or ``needs``, but 'diverged',
     which the rollout adds from its result code).
@@ -121,29 +142,29 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
     zero = jnp.zeros_like(p.x0)
     sampled = control_period > 0
     wanted = set(METRIC_NAMES) if needs is None else set(check_needs(needs))
-    keep = {a for a, ms in SERVES.items() if wanted & set(ms)}
+    keep = {_ALIASES.get(a, a) for a, ms in SERVES.items() if wanted & set(ms)}
     if not limited:
         keep.discard("lim")
+    h_update = control_period if sampled else h  # the time between two voltage updates
 
     def init():
-        lim = (zero, zero, zero, zero, (zero, zero, zero))
+        lim = (zero, zero, zero)
+        tv = (zero, (zero, zero, zero), jnp.zeros((), bool))
         acc = Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero,
-                  zero - 1.0, jnp.zeros((), bool), zero, lim)
+                  zero - 1.0, jnp.zeros((), bool), zero, lim, tv)
         return acc._replace(**{a: None for a in Acc._fields if a not in keep})
 
-    def _voltages(acc, w, in_ss, U, U_cmd, continuous, first=False):
+    def _voltages(acc, w, in_ss, U, U_cmd):
         peak = _max_abs(U)
         acc = _replaced(acc, u2=lambda: tuple(s + w * u * u for s, u in zip(acc.u2, U)),
                         u_peak=lambda: jnp.maximum(acc.u_peak, peak),
-                        u_peak_ss=lambda: jnp.where(in_ss, jnp.maximum(acc.u_peak_ss, peak), acc.u_peak_ss))
+                        u_peak_ss=lambda: jnp.where(in_ss, jnp.maximum(acc.u_peak_ss, peak), acc.u_peak_ss),
+                        tv=lambda: _variation(acc.tv, U, in_ss))
         if acc.lim is None:
             return acc
-        cmd_peak, n_sat, ex2, flips, last = acc.lim
-        if continuous:  # a swing of at least U_max in one step with a saturated end (see CHATTER_FLIPS)
-            flips = flips + sum(((jnp.abs(u - l) >= p.U_max) & (jnp.maximum(jnp.abs(u), jnp.abs(l)) > p.U_max)
-                                 & ~first).astype(zero.dtype) for u, l in zip(U_cmd, last))
+        cmd_peak, n_sat, ex2 = acc.lim
         lim = (jnp.maximum(cmd_peak, _max_abs(U_cmd)), n_sat + (_max_abs(U_cmd) > p.U_max).astype(zero.dtype),
-               ex2 + w * actuator.excess2(U_cmd, p.U_max), flips, tuple(U_cmd))
+               ex2 + w * actuator.excess2(U_cmd, p.U_max))
         return acc._replace(lim=lim)
 
     def update(acc: Acc, k, t, y, g: GridPoint, last):
@@ -167,12 +188,12 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
             entered=lambda: acc.entered | inside,
         )
         if g.U is not None:
-            acc = _voltages(acc, w, in_ss, g.U, g.U_cmd if limited else None, True, k == 0)
+            acc = _voltages(acc, w, in_ss, g.U, g.U_cmd if limited else None)
         return acc
 
     def sample(acc: Acc, j, t_j, U, U_cmd):
         in_ss = t_j >= p.t_s - 1e-6 * h
-        return _voltages(acc, control_period, in_ss, U, U_cmd if limited else None, False)
+        return _voltages(acc, control_period, in_ss, U, U_cmd if limited else None)
 
     def finalize(acc: Acc, n: int, h: float) -> dict:
         T = n * h
@@ -187,6 +208,11 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
             "e_ss_rms": lambda: safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": lambda: acc.e_max,
             "U_A_rms": lambda: rms(acc.u2[0]), "U_B_rms": lambda: rms(acc.u2[1]),
             "U_C_rms": lambda: rms(acc.u2[2]), "U_peak": lambda: acc.u_peak,
+            "U_rms": lambda: safe_sqrt((acc.u2[0] + acc.u2[1] + acc.u2[2]) / (3.0 * T)),
+            "U_tv": lambda: safe_div(acc.tv[0], 3.0 * t_ss),
+            "chattering": lambda: safe_div(acc.tv[0], 3.0 * t_ss) * h_update
+            > CHATTER_FRACTION * jnp.maximum(acc.u_peak_ss, CHATTER_FLOOR_V),
+            "lost": lambda: acc.e_max > LOST_FRACTION * jnp.maximum(path_size, LOST_MIN_SIZE),
             "alpha_max": lambda: acc.alpha_max, "U_peak_ss": lambda: acc.u_peak_ss,
             # settled: inside the band at T (the last point out is before T)
             "settled": lambda: acc.t_out < T - 0.5 * h,
@@ -196,10 +222,18 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
         if limited:
             n_obs = round(T / control_period) if sampled else n + 1
             out.update(U_cmd_peak=lambda: acc.lim[0], sat_frac=lambda: acc.lim[1] / n_obs,
-                       U_excess2=lambda: acc.lim[2] / T, chattering=lambda: acc.lim[3] >= CHATTER_FLIPS)
+                       U_excess2=lambda: acc.lim[2] / T)
         else:
-            out.update(U_cmd_peak=lambda: acc.u_peak, sat_frac=lambda: zero, U_excess2=lambda: zero,
-                       chattering=lambda: jnp.zeros((), bool))
+            out.update(U_cmd_peak=lambda: acc.u_peak, sat_frac=lambda: zero, U_excess2=lambda: zero)
         return {k: f() for k, f in out.items() if k in wanted}
 
     return Observer(init, update, finalize, sample)
+
+
+def _variation(tv, U, in_ss):
+    """The total-variation accumulator after one more observation U: the step from the last
+    observation counts when both are at or after t_s."""
+    total, last, last_ss = tv
+    step = sum(jnp.abs(u - l) for u, l in zip(U, last))
+    total = total + jnp.where(in_ss & last_ss, step, 0.0)
+    return total, tuple(U), in_ss

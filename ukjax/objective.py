@@ -1,11 +1,16 @@
 """The scalar objective used by ``ukjax tune`` and reported by ``ukjax simulate`` as ``objective``.
 
 J = w_e e_rms / E_REF + w_ss e_ss_rms / ESS_REF + w_u U_rms / U_REF + w_alpha alpha_max
-    + w_peak U_peak / U_PEAK_REF + w_sat U_excess2 / U_REF^2
+    + w_peak U_peak / U_PEAK_REF + w_sat U_excess2 / U_REF^2 + w_tv [hardware] U_tv / U_TV_REF
 with U_rms = sqrt(mean_i U_i_rms^2) over the three wheels and U_peak the largest |U_i| of the run
 (w_peak = 0 by default; set it to penalise start-up voltage spikes), and U_excess2 the mean of
 sum_i relu(|U_cmd,i| - U_max)^2, the command beyond a voltage limit (0 without a limit, so J is
-unchanged there; with a limit it gives tuning a useful gradient where sat_frac has none). The default rewards what
+unchanged there; with a limit it gives tuning a useful gradient where sat_frac has none), and
+U_tv the voltage activity after t_s (total variation per second, metrics.py), counted only when
+the run has hardware (a voltage limit or sampled control: the ``hardware`` metric), so that a
+continuous run without a limit keeps the J it always had, to the bit. U_TV_REF = 100 V/s is a
+10 V swing every 0.1 s; a chattering run at 24 V with 1-5 ms sampling reaches 1800-9000 V/s, a
+smooth one 150-800 V/s (most of it noise). The default rewards what
 Table 2 rewards: small tracking error over the whole run (transient included), small
 steady-state error, and low RMS wheel voltage. The references make each term about 1-10 for the
 paper's gains.
@@ -14,12 +19,15 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
+
 from .numerics import safe_sqrt
 
 E_REF = 1e-3     # [m]
 ESS_REF = 1e-4   # [m]
 U_REF = 10.0     # [V]
 U_PEAK_REF = 100.0  # [V]
+U_TV_REF = 100.0  # [V/s]
 
 
 class Weights(NamedTuple):
@@ -29,6 +37,7 @@ class Weights(NamedTuple):
     w_alpha: float = 0.0  # weight of alpha_max
     w_peak: float = 0.0   # weight of U_peak / 100 V
     w_sat: float = 1.0    # weight of U_excess2 / (10 V)^2 (the command beyond U_max)
+    w_tv: float = 1.0     # weight of U_tv / (100 V/s), on hardware only (voltage limit or sampled control)
 
 
 #: The terms of J: (weight's name, the metrics the term reads, term(metrics, weight)). U_peak and
@@ -41,6 +50,7 @@ TERMS = (
     ("w_alpha", ("alpha_max",), lambda m, v: v * m["alpha_max"]),
     ("w_peak", ("U_peak",), lambda m, v: v * m.get("U_peak", 0.0) / U_PEAK_REF),
     ("w_sat", ("U_excess2",), lambda m, v: v * m.get("U_excess2", 0.0) / U_REF ** 2),
+    ("w_tv", ("U_tv",), lambda m, v: v * jnp.where(m.get("hardware", False), m.get("U_tv", 0.0), 0.0) / U_TV_REF),
 )
 
 
@@ -49,10 +59,12 @@ def _used(v) -> bool:
     return not isinstance(v, (int, float)) or v != 0
 
 
-def needed(w: Weights = Weights()) -> tuple:
+def needed(w: Weights = Weights(), hardware: bool = True) -> tuple:
     """The metrics J reads with weights w (a term of weight 0 reads nothing): what a rollout whose
-    only use is J must compute (sim.Config.metrics). With every weight 0, J = 0 * e_rms."""
-    return tuple(sorted({m for name, ms, _ in TERMS if _used(getattr(w, name)) for m in ms})) or ("e_rms",)
+    only use is J must compute (sim.Config.metrics). With every weight 0, J = 0 * e_rms.
+    hardware=False (a continuous run without a voltage limit): the U_tv term is 0 and reads nothing."""
+    terms = [(name, ms) for name, ms, _ in TERMS if _used(getattr(w, name)) and (hardware or name != "w_tv")]
+    return tuple(sorted({m for _, ms in terms for m in ms})) or ("e_rms",)
 
 
 def objective(metrics, w: Weights = Weights()):
@@ -72,5 +84,7 @@ def objective(metrics, w: Weights = Weights()):
 def describe(w: Weights = Weights()) -> dict:
     """The formula and weights, for summary files."""
     return {"formula": "w_e*e_rms/E_REF + w_ss*e_ss_rms/ESS_REF + w_u*U_rms/U_REF + w_alpha*alpha_max"
-                       " + w_peak*U_peak/U_PEAK_REF + w_sat*U_excess2/U_REF^2, U_rms = sqrt(mean(U_A_rms^2, U_B_rms^2, U_C_rms^2))",
-            "E_REF": E_REF, "ESS_REF": ESS_REF, "U_REF": U_REF, "U_PEAK_REF": U_PEAK_REF, **w._asdict()}
+                       " + w_peak*U_peak/U_PEAK_REF + w_sat*U_excess2/U_REF^2 + w_tv*U_tv/U_TV_REF (U_tv only on hardware:"
+                       " a voltage limit or sampled control), U_rms = sqrt(mean(U_A_rms^2, U_B_rms^2, U_C_rms^2))",
+            "E_REF": E_REF, "ESS_REF": ESS_REF, "U_REF": U_REF, "U_PEAK_REF": U_PEAK_REF,
+            "U_TV_REF": U_TV_REF, **w._asdict()}

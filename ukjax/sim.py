@@ -230,7 +230,7 @@ def rollout(cfg: Config, p: Params, index=0):
         y0 = jax.tree.map(lambda a: a + zero.astype(a.dtype), y0)
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
     observer = _depending(M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period,
-                                   needs=cfg.metrics), zero)
+                                   needs=cfg.metrics, path_size=path_size(con, cfg.n_steps * cfg.step)), zero)
     if cfg.sampled:
         at_sample, hold_field, grid_point = loop.sampled_stages(
             con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index)
@@ -261,7 +261,33 @@ def rollout(cfg: Config, p: Params, index=0):
             record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
             compensate=compensate)
     metrics["diverged"] = code == integrate.RESULTS.diverged
-    return _finite_metrics(metrics), recs
+    # the voltage-activity term of J counts on hardware: a finite limit (per rollout) or sampled control
+    metrics["hardware"] = jnp.isfinite(p.U_max) | cfg.sampled
+    metrics = _finite_metrics(metrics)
+    if "lost" in metrics:
+        metrics["lost"] = metrics["lost"] | metrics["diverged"]
+    return metrics, recs
+
+
+#: Points at which path_size evaluates the desired path.
+PATH_SIZE_POINTS = 1001
+
+
+def path_size(con, T: float) -> float:
+    """The desired path's size [m] for the ``lost`` flag (metrics.LOST_FRACTION): half the longest
+    side of its bounding box over [0, T], from PATH_SIZE_POINTS points (a Python float, computed
+    once per Config; 0 for a constraint without a path)."""
+    if con.path is None:
+        return 0.0
+    return _path_size(con, float(T))
+
+
+@functools.lru_cache(maxsize=64)
+def _path_size(con, T: float) -> float:
+    ts = np.linspace(0.0, T, PATH_SIZE_POINTS)
+    with jax.ensure_compile_time_eval():
+        xy = np.asarray(jax.vmap(lambda t: jnp.stack(con.path(t)[:2]))(jnp.asarray(ts)))
+    return float(0.5 * np.max(xy.max(axis=0) - xy.min(axis=0)))
 
 
 def _spread_zero(p: Params, index):

@@ -262,7 +262,7 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
     w = Weights() if weights is None else weights
     # the loss reads J alone: its rollouts keep only the metrics J reads (measured, 20 s: the loss's
     # forward pass 8-24% faster, the reverse-mode gradient 0-4%; benchmarks/RESULTS.md, eighth round)
-    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w))
+    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
 
     def one(p):
         m, _ = rollout(cfg, p)
