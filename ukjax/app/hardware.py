@@ -10,6 +10,7 @@ import dataclasses
 import os
 
 from .. import specs
+from ..metrics import CHATTER_FLOOR_V, CHATTER_FRACTION, LOST_FRACTION
 from ..params import default_params
 from ..sim import Config
 from . import common, files
@@ -20,8 +21,13 @@ NOISE = dict(noise_q=1e-4, noise_v=1e-3)   # encoder-like: 0.1 mm, 1 mm/s
 PERIODS = (1e-3, 5e-3)
 DELAY = 1
 ROWS = [("e_rms", "e RMS [m]"), ("e_ss_rms", "e_ss RMS [m]"), ("e_max", "e_max [m]"),
-        ("U_A_rms", "U_A RMS [V]"), ("U_peak", "U peak (applied) [V]"), ("U_cmd_peak", "U_cmd peak [V]"),
-        ("sat_frac", "saturated periods"), ("alpha_max", "alpha_max"), ("objective", "J")]
+        ("U_A_rms", "U_A RMS [V]"), ("U_rms", "U_rms [V]"), ("U_peak", "U peak (applied) [V]"),
+        ("U_cmd_peak", "U_cmd peak [V]"), ("U_tv", "U_tv [V/s]"), ("sat_frac", "saturated periods"),
+        ("alpha_max", "alpha_max"), ("chattering", "chattering"), ("lost", "lost"), ("objective", "J")]
+#: The runs of fig_hw_voltages.png at Tc = PERIODS[-1], one panel per controller: the default ARC
+#: and each controller's tuned gains (the default PID winds up: see the table).
+FIGURE_RUNS = {"ARC": (("arc", "default"), ("arc", "tuned")),
+               "PID": (("pid", "tuned+freeze"), ("pid", "default+freeze"))}
 
 
 def tuned_name(controller: str, Tc: float) -> str:
@@ -83,6 +89,13 @@ def markdown(res: dict, T: float) -> str:
              "under exactly these settings on the same objective J, which includes the penalty on the command "
              "beyond the limit; 'default+freeze': the defaults with the freeze anti-windup. The first two rows "
              "are the unlimited continuous loop of Table 2.", "",
+             "U_tv is the voltage activity: the total variation of the applied wheel voltages after t_s per "
+             "second, mean over the wheels; U_rms the RMS applied voltage over the three wheels. A run is "
+             "'chattering' when after t_s its voltages move on average by more than "
+             f"{CHATTER_FRACTION:.0%} of their peak (at least {CHATTER_FLOOR_V:g} V) at every control update, "
+             "reversing across much of their range every few updates: a chattering row's numbers depend on "
+             "rounding (a single run and the same run in a batch can differ). 'lost': the largest error "
+             f"after t_s exceeds {LOST_FRACTION:.0%} of the path's size (the run left the path).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k in runs_:
         Tc, c, kind = k
@@ -92,18 +105,28 @@ def markdown(res: dict, T: float) -> str:
     return "\n".join(lines)
 
 
+def figure_runs(res: dict):
+    """(records, metrics, panels) of fig_hw_voltages.png from runs(): FIGURE_RUNS at Tc = PERIODS[-1]
+    (those that ran), named "ARC default" and so on, and {controller: [names]}."""
+    recs, mets, panels = {}, {}, {}
+    for panel, keys in FIGURE_RUNS.items():
+        for c, kind in keys:
+            r = res.get((PERIODS[-1], c, kind))
+            if r is not None:
+                name = f"{c.upper()} {kind}"
+                recs[name], mets[name] = r.record, r.metrics
+                panels.setdefault(panel, []).append(name)
+    return recs, mets, panels
+
+
 def write(out: str, T: float = 20.0, progress=None) -> str:
     """Run the section, write hardware.json and fig_hw_voltages.png into ``out``; return markdown."""
     from . import plots
     res = runs(T, progress)
     files.write_json(os.path.join(out, "hardware.json"),
                      {f"Tc={Tc:g} {c} {kind}": r.metrics for (Tc, c, kind), r in res.items()})
-    recs = {}  # the default ARC, and each controller's tuned gains (the default PID winds up: see the table)
-    for c, kind in (("arc", "default"), ("arc", "tuned"), ("pid", "tuned+freeze"), ("pid", "default+freeze")):
-        r = res.get((PERIODS[-1], c, kind))
-        if r is not None:
-            recs[f"{c.upper()} {kind}"] = r.record
-    files.save_figure(plots.limited_voltage_figure(
-        recs, U_MAX, title=f"wheel A voltage at U_max = {U_MAX:g} V, Tc = {PERIODS[-1] * 1e3:g} ms, delay {DELAY}"),
-        os.path.join(out, "fig_hw_voltages.png"))
+    recs, mets, panels = figure_runs(res)
+    files.save_figure(plots.limited_voltage_figure(recs, U_MAX, title="wheel A voltage", panels=panels,
+                                                   Tc=PERIODS[-1], delay=DELAY, metrics=mets),
+                      os.path.join(out, "fig_hw_voltages.png"))
     return markdown(res, T)

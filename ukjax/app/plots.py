@@ -93,33 +93,62 @@ def voltage_figure(records, title=""):
     return fig
 
 
-def limited_voltage_figure(records, U_max, title="", zoom=(10.0, 10.25)):
-    """Wheel A's applied voltage for several runs with the limit +-U_max drawn: the whole run,
-    and a zoom in which the zero-order holds are visible."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.8))
+def _run_label(name, m):
+    """A run's legend label: its name, its U_tv and its flags (chattering, lost) from its metrics."""
+    if not m:
+        return name
+    bits = [f"$U_{{tv}}$ = {m['U_tv']:.3g} V/s"] if "U_tv" in m else []
+    bits += [flag for flag in ("chattering", "lost") if m.get(flag)]
+    return f"{name}: " + ", ".join(bits) if bits else name
+
+
+def limited_voltage_figure(records, U_max, title="", zoom=(10.0, 10.25), panels=None, Tc=None, delay=None,
+                           metrics=None):
+    """Wheel A's applied voltage for several runs against the limit +-U_max: one row of panels
+    per group of runs (the whole run, and beside it a zoom in which the zero-order holds are
+    visible), +-U_max drawn dashed in each.
+
+    Args: records {name: record}; U_max [V]; title: the figure title's start, followed by U_max
+    and, when given, Tc [s] and delay [samples]; zoom (t0, t1) [s] (moved inside a shorter run);
+    panels {panel title: [names in records]} (None: all runs in one row); metrics {name: metrics}
+    (optional): the legend gives a run's U_tv and says whether it is chattering or lost.
+    """
+    if panels is None:
+        panels = {"": list(records)}
+    metrics = metrics or {}
+    fig, axes = plt.subplots(len(panels), 2, figsize=(10.0, 0.6 + 2.9 * len(panels)), squeeze=False,
+                             gridspec_kw=dict(width_ratios=(2.2, 1)), layout="constrained")
     t_end = min(float(np.asarray(r["t"])[-1]) for r in records.values())
     if zoom[1] > t_end:  # a short run: the same width of zoom, in the middle of the run
         width = min(zoom[1] - zoom[0], t_end / 2)
         zoom = (t_end / 2, t_end / 2 + width)
-    for ax, window in zip(axes, (None, zoom)):
-        for i, (name, rec) in enumerate(records.items()):
-            t, u = rec["t"], rec["U"][:, 0]
-            if window is not None:
-                keep = (t >= window[0]) & (t <= window[1])
-                t, u = t[keep], u[keep]
-            ax.step(t, u, where="post", lw=0.8 if window is None else 1.2, alpha=0.85, label=name, color=f"C{i}")
-        for sgn in (1, -1):
-            ax.axhline(sgn * U_max, color="k", ls="--", lw=1.0)
-        ax.set_ylabel(r"$U_A$ [V]")
-        ax.grid(alpha=0.3)
-    axes[1].text(0.995, 0.5, rf"dashed: $\pm U_{{\max}}$ = $\pm${U_max:g} V", transform=axes[1].transAxes,
-                 ha="right", va="center", fontsize=8, bbox=dict(fc="white", ec="none", alpha=0.8))
-    handles, labels = axes[0].get_legend_handles_labels()  # below the panels: no trace hidden
-    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(len(records), 4), frameon=False)
-    axes[0].set_xlabel("t [s]")
-    axes[1].set_xlabel(f"t [s] (zoom: {zoom[0]:g} to {zoom[1]:g} s, the held voltages)")
-    axes[0].set_title(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    colour = {name: f"C{i}" for i, name in enumerate(records)}
+    for (panel, names), (full, ins) in zip(panels.items(), axes):
+        for ax, window in ((full, None), (ins, zoom)):
+            for name in names:
+                rec = records[name]
+                t, u = np.asarray(rec["t"]), np.asarray(rec["U"])[:, 0]
+                if window is not None:
+                    keep = (t >= window[0]) & (t <= window[1])
+                    t, u = t[keep], u[keep]
+                ax.step(t, u, where="post", lw=0.8 if window is None else 1.2, alpha=0.85, color=colour[name],
+                        label=_run_label(name, metrics.get(name)))
+            for sgn in (1, -1):
+                ax.axhline(sgn * U_max, color="k", ls="--", lw=1.0,
+                           label=rf"$\pm U_{{\max}}$ = $\pm${U_max:g} V" if sgn == 1 else None)
+            ax.set_ylabel(r"$U_A$ [V]")
+            ax.grid(alpha=0.3)
+        full.set_title(f"{panel}: whole run" if panel else "whole run", fontsize=10)
+        ins.set_title(f"{panel}: zoom, the held voltages" if panel else "zoom, the held voltages", fontsize=10)
+        full.set_xlabel("t [s]")
+        ins.set_xlabel(f"t [s] ({zoom[0]:g} to {zoom[1]:g} s)")
+        full.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=8, ncol=2, frameon=False)
+    head = [rf"$U_{{\max}}$ = {U_max:g} V"]
+    if Tc is not None:
+        head.append(f"Tc = {Tc * 1e3:g} ms")
+    if delay is not None:
+        head.append(f"delay {delay} sample" + ("" if delay == 1 else "s"))
+    fig.suptitle(f"{title or 'wheel A voltage'}: " + ", ".join(head), fontsize=11)
     return fig
 
 
