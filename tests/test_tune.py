@@ -264,8 +264,13 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
               "summary.json", "run.json"):
         assert os.path.getsize(os.path.join(out, f)) > 0, f
     s = _load(out, "summary.json")
-    assert set(s) == {"before", "after", "gradient", "objective", "diverged"}
+    assert set(s) == {"before", "after", "gradient", "objective", "diverged", "flags"}
     assert s["diverged"] == {"plants": 1, "per_step": [0] * 5, "steps_with_diverged": 0}
+    for when in ("before", "after"):  # the nominal run's flags and the held-out plants flagged
+        assert s["flags"][when] == {f: {"nominal": s[when]["nominal"][f], "held_out_fraction": s[when]["held_out"][f]}
+                                    for f in ("lost", "chattering")}
+    # no voltage limit: one warning exactly when the tuned gains peak above 100 V
+    assert ("add --set U_max=V" in err) == (s["after"]["nominal"]["U_peak"] > 100.0)
     run = _load(out, "run.json")  # the default gradient: reverse mode, every one of the 1000 steps checkpointed
     assert run["gradient_mode"] == "reverse" and run["remat_every"] == 1000
     keys = set(METRIC_NAMES) | {"objective"}
@@ -295,6 +300,17 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
     m = _load(sim_out, "metrics.json")
     for k in keys:
         assert m[k] == pytest.approx(s["after"]["nominal"][k], rel=1e-9, abs=1e-15), k
+
+
+def test_tune_without_a_limit_warns_once_of_a_voltage_peak_above_100_v(tmp_path, capsys):
+    out = str(tmp_path / "hot")
+    rc, _, err = _run(["tune", "--T", "1", "--set", "t_s=0.5", "--steps", "4", "--lr", "0.3",
+                       "--params", "k_c,lam,eps", "--out", out], capsys)
+    assert rc == 0, err
+    peak = _load(out, "summary.json")["after"]["nominal"]["U_peak"]
+    assert peak > 100.0
+    lines = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(lines) == 1 and f"{peak:.4g} V" in lines[0] and "--set U_max=V" in lines[0]
 
 
 def test_steps_0_summary_and_gradient_vs_central_differences(tmp_path, capsys):

@@ -49,8 +49,9 @@ ALWAYS = ("hardware", "diverged")
 CHATTER_FRACTION = 0.1
 CHATTER_FLOOR_V = 1.0
 #: A run is ``lost`` when its largest tracking error after t_s exceeds this fraction of the
-#: path's size (half the longest side of the desired path's bounding box over [0, T], at least
-#: LOST_MIN_SIZE): it left the path rather than tracked it badly. Diverged runs are lost too.
+#: path's size (half the longest side of the desired path's bounding box over [0, max(T, 20 s)],
+#: at least LOST_MIN_SIZE; sim.path_size): it left the path rather than tracked it badly (the
+#: circle's threshold is 0.1 m, the square's 0.2 m). Diverged runs are lost too.
 LOST_FRACTION = 0.2
 LOST_MIN_SIZE = 0.05  # [m]
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from .numerics import safe_sqrt
 
@@ -50,8 +51,17 @@ TERMS = (
     ("w_alpha", ("alpha_max",), lambda m, v: v * m["alpha_max"]),
     ("w_peak", ("U_peak",), lambda m, v: v * m.get("U_peak", 0.0) / U_PEAK_REF),
     ("w_sat", ("U_excess2",), lambda m, v: v * m.get("U_excess2", 0.0) / U_REF ** 2),
-    ("w_tv", ("U_tv",), lambda m, v: v * jnp.where(m.get("hardware", False), m.get("U_tv", 0.0), 0.0) / U_TV_REF),
+    ("w_tv", ("U_tv",), lambda m, v: v * _on_hardware(m, m.get("U_tv", 0.0)) / U_TV_REF),
 )
+
+
+def _on_hardware(m, value):
+    """value where the run has hardware (the 'hardware' metric; absent: none), else 0 (Python
+    values stay Python values)."""
+    hw = m.get("hardware", False)
+    if isinstance(hw, (bool, np.bool_)):
+        return value if hw else 0.0
+    return jnp.where(hw, value, 0.0)
 
 
 def _used(v) -> bool:

@@ -273,13 +273,18 @@ def rollout(cfg: Config, p: Params, index=0):
 PATH_SIZE_POINTS = 1001
 
 
+#: path_size looks at the path over at least this horizon [s] (the paper's runs), so that a short
+#: run is judged against the whole path, not the arc it covers.
+PATH_SIZE_MIN_T = 20.0
+
+
 def path_size(con, T: float) -> float:
     """The desired path's size [m] for the ``lost`` flag (metrics.LOST_FRACTION): half the longest
-    side of its bounding box over [0, T], from PATH_SIZE_POINTS points (a Python float, computed
-    once per Config; 0 for a constraint without a path)."""
+    side of its bounding box over [0, max(T, PATH_SIZE_MIN_T)], from PATH_SIZE_POINTS points (a
+    Python float, computed once per Config; 0 for a constraint without a path)."""
     if con.path is None:
         return 0.0
-    return _path_size(con, float(T))
+    return _path_size(con, max(float(T), PATH_SIZE_MIN_T))
 
 
 @functools.lru_cache(maxsize=64)

@@ -151,3 +151,28 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
             warn(f"{', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
                                f"the {ctrl} controller (set, but ignored)")
     return ctrl, p
+
+
+#: tune warns, when the run has no voltage limit, about gains whose wheel voltage peaks above this [V]
+UNLIMITED_PEAK_WARN_V = 100.0
+
+
+def lost_message(metrics: dict, cfg, p) -> str | None:
+    """The one warning line for a run that left its path (metrics 'lost'), naming the likely
+    cause, or None when the run is not lost."""
+    if not metrics.get("lost"):
+        return None
+    from ..metrics import LOST_FRACTION
+    import math
+    what = (f"the run left the path (e_max {metrics.get('e_max', float('nan')):.3g} m after t_s, more than "
+            f"{LOST_FRACTION:g} of the path's size)")
+    if metrics.get("diverged"):
+        return f"{what}: it diverged; try smaller gains or a smaller --dt"
+    limited = math.isfinite(float(p.U_max))
+    if limited and cfg.anti_windup == "none":
+        return (f"{what}: likely integrator wind-up at the voltage limit U_max = {float(p.U_max):g} V; "
+                "try --anti-windup freeze")
+    if limited:
+        return (f"{what}: likely the voltage limit U_max = {float(p.U_max):g} V is too low for this path "
+                "and these gains (sat_frac " f"{metrics.get('sat_frac', float('nan')):.2g}); raise U_max or lower the gains")
+    return f"{what}: the gains do not hold the path; try other gains"

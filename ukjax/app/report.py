@@ -73,7 +73,8 @@ def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=N
     save(plots.axis_figure(records, 0, zoom=zoom, title=f"{traj}: X(t)"), "x")
     save(plots.axis_figure(records, 1, zoom=zoom, title=f"{traj}: Y(t)"), "y")
     if "U" in names:
-        save(plots.voltage_figure(records, title=f"{traj}: wheel voltages"), "U")
+        lim = next(iter(records.values())).get("U_max")  # the limit drawn as +-U_max (None or inf: none)
+        save(plots.voltage_figure(records, title=f"{traj}: wheel voltages", U_max=lim), "U")
     save(plots.error_figure(records, title=f"{traj}: tracking error $\\|e(t)\\|$",
                             t_s=next(iter(records.values())).get("t_s")), "e")
     if "arc" in records and "alpha" in names:
@@ -87,11 +88,11 @@ def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = No
     Returns the metrics (with 'config' left out).
     """
     if not cfg.record_every:
-        cfg = dataclasses.replace(cfg, record_every=max(1, min(10, cfg.n_steps // 2)))
+        cfg = dataclasses.replace(cfg, record_every=_record_every(None, cfg.n_steps, cfg.sampled and cfg.steps_per_sample))
     res = simulate(cfg, p)
     files.ensure_dir(out)
     files.write_npz(os.path.join(out, "trajectory.npz"), **res.record)
-    rec = dict(res.record, t_s=float(p.t_s))
+    rec = dict(res.record, t_s=float(p.t_s), U_max=float(p.U_max))
     import warnings
     with warnings.catch_warnings(), np.errstate(all="ignore"):  # a diverged run's huge values draw quietly
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -111,9 +112,13 @@ def _itemsize() -> int:
     return 8 if jax.config.jax_enable_x64 else 4
 
 
-def _record_every(record_every, n_steps: int) -> int:
-    """--record-every checked against the run; None: 10, fewer for runs of under 20 steps."""
+def _record_every(record_every, n_steps: int, steps_per_sample: int = 0) -> int:
+    """--record-every checked against the run; None: every held sample of sampled control
+    (steps_per_sample, so the record shows what the motor got), else 10, fewer for runs of under
+    20 steps."""
     if record_every is None:
+        if steps_per_sample and steps_per_sample < n_steps:
+            return steps_per_sample
         return max(1, min(10, n_steps // 2))
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise ValueError(f"--record-every must be an integer >= 1, got {record_every!r}")
@@ -147,6 +152,8 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
     hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
                                  saturation=saturation, anti_windup=anti_windup)
     cfg = dataclasses.replace(cfg, controller=ctrl, **hw)
+    if record_every is None and cfg.sampled:  # every held sample by default
+        cfg = dataclasses.replace(cfg, record_every=_record_every(None, cfg.n_steps, cfg.steps_per_sample))
     check_run(cfg, p)
     files.check_writable(out)
     from . import budget
@@ -162,6 +169,9 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
             metrics = run_simulate(cfg, p, stage)
             folder.commit(stage)
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
+    lost = common.lost_message(metrics, cfg, p)
+    if lost:
+        messages.warn("simulate", lost)
     return 0
 
 

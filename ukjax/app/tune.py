@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import sys
 from typing import Optional, Sequence
@@ -16,7 +17,7 @@ from .. import tune as core
 from ..objective import Weights, describe
 from ..params import Params, default_params
 from ..sim import Config, check_run
-from . import compare, files, messages
+from . import common, compare, files, messages
 from .common import resolve_hardware, resolve_run
 from .report import hardware_dict
 
@@ -74,6 +75,10 @@ def summary_dict(rep: core.TuneReport) -> dict:
         "objective": describe(Weights()),
         "diverged": {"plants": rep.n_plants or 1, "per_step": [int(d) for d in h.diverged],
                      "steps_with_diverged": int(np.sum(np.asarray(h.diverged) > 0))},
+        # the flags of the nominal run, and the fraction of held-out plants flagged
+        "flags": {when: {f: {"nominal": bool(ev.nominal[f]), "held_out_fraction": float(ev.held_out[f])}
+                         for f in ("lost", "chattering")}
+                  for when, ev in (("before", rep.before), ("after", rep.after))},
     }
 
 
@@ -302,6 +307,12 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
                            f"close to what RK4 at dt = {cfg.step:g} s can resolve (see run.json)")
     if res.stop_reason:
         messages.warn(CMD, f"{res.stop_reason} (see the note column of history.csv)")
+    lost = common.lost_message(a["nominal"], cfg, rep.params)
+    if lost:
+        messages.warn(CMD, f"with the tuned gains {lost}")
+    if not math.isfinite(float(rep.params.U_max)) and a["nominal"]["U_peak"] > common.UNLIMITED_PEAK_WARN_V:
+        messages.warn(CMD, f"the tuned gains peak at {a['nominal']['U_peak']:.4g} V on a wheel and the run has no "
+                           f"voltage limit; to tune for a real motor add --set U_max=V")
 
 
 # --- tuned ARC vs tuned PID (README table and figure) ---
