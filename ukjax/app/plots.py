@@ -78,13 +78,19 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     return fig
 
 
-def voltage_figure(records, title=""):
-    """Wheel voltages U_A, U_B, U_C over time (paper Fig. 5), one panel per wheel."""
+def voltage_figure(records, title="", U_max=None):
+    """Wheel voltages U_A, U_B, U_C over time (paper Fig. 5), one panel per wheel; a finite
+    U_max [V] is drawn as dashed lines at +-U_max."""
     fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.0), sharex=True)
+    limit = U_max is not None and np.isfinite(U_max)
     for i, ax in enumerate(axes):
         for name, rec in records.items():
             st, lb = _style(name)
             ax.plot(rec["t"], rec["U"][:, i], label=lb, **st)
+        if limit:
+            for sgn in (1, -1):
+                ax.axhline(sgn * U_max, color="k", ls="--", lw=0.8,
+                           label=f"$\\pm U_{{max}}$ = {U_max:g} V" if (i, sgn) == (0, 1) else None)
         ax.set_ylabel(f"$U_{'ABC'[i]}$ [V]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
