@@ -47,10 +47,11 @@ def rows(T):
             tv_np = np.abs(np.diff(held, axis=0)).sum() / 3 / (T - p.t_s)
             out.append(dict(run=label, Tc=Tc, U_tv=m["U_tv"], U_tv_numpy=tv_np, e_ss_rms=m["e_ss_rms"],
                             J=m["objective"], chattering=m["chattering"], lost=m["lost"], sat_frac=m["sat_frac"],
-                            U_peak_ss=m["U_peak_ss"], wall_s=time.perf_counter() - t0))
+                            U_peak_ss=m["U_peak_ss"], wall_s=time.perf_counter() - t0,
+                            change_per_update_over_peak=m["U_tv"] * Tc / max(m["U_peak_ss"], 1.0)))
             r = out[-1]
             print(f"| {label} | {Tc*1e3:g} ms | {r['U_tv']:.0f} ({r['U_tv_numpy']:.0f}) | {r['e_ss_rms']*1e3:.3f} mm "
-                  f"| {r['J']:.2f} | {r['chattering']} | {r['lost']} | {r['sat_frac']:.2f} |", flush=True)
+                  f"| {r['J']:.2f} | {r['chattering']} | {r['lost']} | {r['sat_frac']:.2f} | {r['change_per_update_over_peak']:.3f} |", flush=True)
     return out
 
 
@@ -59,7 +60,7 @@ if __name__ == "__main__":
     ap.add_argument("--T", type=float, default=20.0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    print("| run | Tc | U_tv [V/s] (NumPy) | e_ss_rms | J | chattering | lost | sat_frac |\n|---|---|---|---|---|---|---|---|")
+    print("| run | Tc | U_tv [V/s] (NumPy) | e_ss_rms | J | chattering | lost | sat_frac | U_tv Tc / U_peak_ss |\n|---|---|---|---|---|---|---|---|---|")
     r = rows(a.T)
     if a.out:
         json.dump({"cpu": open("/proc/cpuinfo").read().split("model name")[1].split("\n")[0].strip(": "),
