@@ -10,7 +10,7 @@ import pytest
 from ukjax import bounds as core_bounds
 from ukjax import default_params
 from ukjax.app import bounds as app_bounds
-from ukjax.app import files, report, runs
+from ukjax.app import files, report
 
 
 @pytest.fixture
@@ -194,28 +194,3 @@ def test_reproduce_short(tmp_path, capsys, umask):
     for f in ("table2.md", "report.md", "fig02.png", "fig05.png", "fig07.png", "fig10.png", "fig13.png"):
         assert _mode(out / f) == 0o644, f
     assert "## Theorem 1, computed" in (out / "report.md").read_text()
-
-
-def test_simulate_groups_gives_the_runs_one_by_one_in_order():
-    """app.runs.simulate_groups (reproduce's simulations, two groups at a time): each Result is
-    the one simulate gives alone, bit for bit, the keys in the order given, one progress line
-    per named group; an error in a group is raised."""
-    from ukjax.sim import Config, simulate
-    p = default_params("circle", t_s=0.1)
-    jobs = {("arc", 0): (Config(T=0.3, record_every=10), p),
-            ("arc", 1): (Config(T=0.3, record_every=10), p._replace(k_c=20.0)),
-            ("pid", 0): (Config(controller="pid", T=0.3, record_every=10), p),
-            ("sq", 0): (Config(trajectory="square", T=0.3), default_params("square", t_s=0.1))}
-    groups = [("arc", [(k, *jobs[k]) for k in (("arc", 0), ("arc", 1))]),
-              ("pid", [(("pid", 0), *jobs["pid", 0])]), (None, [(("sq", 0), *jobs["sq", 0])])]
-    lines = []
-    out = runs.simulate_groups(groups, lines.append)
-    assert list(out) == list(jobs) and sorted(lines) == ["arc", "pid"]
-    for k, (cfg, pk) in jobs.items():
-        want = simulate(cfg, pk)
-        assert out[k].metrics == want.metrics, k
-        if want.record is not None:
-            assert all(np.array_equal(out[k].record[f], want.record[f]) for f in want.record), k
-    bad = [("ok", [("a", Config(T=0.3), p)]), ("bad", [("b", Config(T=0.3), p._replace(t_s=5.0))])]
-    with pytest.raises(ValueError, match="t_s must be smaller than T"):
-        runs.simulate_groups(bad)

@@ -12,9 +12,8 @@ import os
 from .. import specs
 from ..metrics import CHATTER_FLOOR_V, CHATTER_FRACTION, LOST_FRACTION
 from ..params import default_params
-from ..sim import Config
+from ..sim import Config, simulate
 from . import common, files
-from .runs import simulate_groups
 
 U_MAX = 24.0
 NOISE = dict(noise_q=1e-4, noise_v=1e-3)   # encoder-like: 0.1 mm, 1 mm/s
@@ -68,8 +67,12 @@ def runs(T: float = 20.0, progress=None) -> dict:
                 kind = "tuned" + ("+freeze" if settings["anti_windup"] == "freeze" else "")
                 jobs.append(((Tc, c, kind), cfg_t, default_params("circle", **dict(values, **hw))))
             groups.append((f"hardware limits: {c.upper()}, Tc = {Tc * 1e3:g} ms", jobs))
-    # the runs of one (Tc, controller) share their programs: one group, two groups at a time
-    return simulate_groups(groups, progress)
+    out = {}
+    for what, jobs in groups:
+        if progress and what:
+            progress(what)
+        out.update({k: simulate(cfg, p) for k, cfg, p in jobs})
+    return out
 
 
 def _fmt(v):
