@@ -28,6 +28,12 @@ def _arrays(spec, seed=1):
     return arr
 
 
+def _flagged_by_hand(arr):
+    """(len(k_b), len(k_a)): cells with some (not all) rollouts diverged, chattering or lost."""
+    bad = arr["diverged"] | arr.get("chattering", False) | arr.get("lost", False)
+    return (bad.any(axis=-1) & ~arr["diverged"].all(axis=-1)).T
+
+
 def _by_hand(arr, name, reduce):
     """(len(k_b), len(k_a)) map of ``name``: reduce over the samples that did not diverge."""
     v = np.where(arr["diverged"], np.nan, arr[name])
@@ -53,10 +59,13 @@ def test_mask_and_best_follow_the_reduction(reduce, op, how):
     assert got[0, 0]  # no value: masked
     (p,) = sweep.heatmap_panels(spec, arr, h, ["e_ss_rms"])
     np.testing.assert_allclose(p["values"], e, rtol=1e-12)
-    left = np.where(expect, np.nan, e)
+    flagged = _flagged_by_hand(arr)  # the cell with one of its three rollouts diverged
+    assert flagged.sum() == 1 and flagged[2, 1]
+    np.testing.assert_array_equal(p["masked"], expect | flagged)
+    left = np.where(expect | flagged, np.nan, e)
     k = np.nanargmin(left) if how == "min" else np.nanargmax(left)
     assert p["best"] == np.unravel_index(k, e.shape)
-    assert p["mask"] == f"U_peak {op} {thr:g} V" and p["log_colour"] is True and p["unit"] == "m"
+    assert p["mask"] == f"U_peak {op} {thr:g} V; diverged" and p["log_colour"] is True and p["unit"] == "m"
 
 
 def test_best_without_mask_and_nothing_left():
@@ -64,7 +73,13 @@ def test_best_without_mask_and_nothing_left():
     arr = _arrays(spec)
     (p,) = sweep.heatmap_panels(spec, arr, spec.heatmaps[0], ["e_ss_rms"])
     e = _by_hand(arr, "e_ss_rms", "mean")
-    assert p["masked"] is None and p["best"] == np.unravel_index(np.nanargmax(e), e.shape)
+    flagged = _flagged_by_hand(arr)  # no mask: the flagged cells alone are hatched
+    np.testing.assert_array_equal(p["masked"], flagged)
+    assert p["mask"] == "diverged" and p["values"][2, 1] == pytest.approx(e[2, 1])  # value kept
+    assert p["best"] == np.unravel_index(np.nanargmax(np.where(flagged, np.nan, e)), e.shape)
+    clean = dict(arr, diverged=np.zeros(spec.shape, bool))  # nothing flagged: no hatching at all
+    (p,) = sweep.heatmap_panels(spec, clean, spec.heatmaps[0], ["e_ss_rms"])
+    assert p["masked"] is None and p["mask"] is None and not p["flagged"].any()
     spec = _spec(mask="U_peak > 0", best="min")  # masks every cell
     (p,) = sweep.heatmap_panels(spec, arr, spec.heatmaps[0], ["e_ss_rms"])
     assert p["masked"].all() and p["best"] is None
@@ -136,7 +151,7 @@ def test_drawing_hatches_star_ring_units_and_colour_scale():
     fin = p["values"][np.isfinite(p["values"])]
     assert mesh.norm.vmin == pytest.approx(fin.min() * 1e6) and mesh.norm.vmax == pytest.approx(fin.max() * 1e6)
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert "masked: U_peak > 25 V" in legend and "paper" in legend and "all rollouts diverged" in legend
+    assert "masked: U_peak > 25 V; diverged" in legend and "paper" in legend and "all rollouts diverged" in legend
     assert "e_ss_rms" in ax.get_title() and "min" in ax.get_title()
     plots.close(fig)
 

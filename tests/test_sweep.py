@@ -252,8 +252,10 @@ def test_results_files(done):
     np.testing.assert_allclose(csv["e_rms"], res.arrays["e_rms"][i, j, s], rtol=1e-9)
     np.testing.assert_allclose(csv["dm"], res.arrays["dm"][s], rtol=1e-9)
     meta = json.load(open(os.path.join(out, "meta.json")))
-    for k in ("spec", "versions", "dtype", "devices", "chunk", "wall_s", "rollouts", "rollout_steps_per_s", "n_diverged"):
+    for k in ("spec", "versions", "dtype", "devices", "chunk", "wall_s", "rollouts", "rollout_steps_per_s", "n_diverged",
+              "n_lost", "n_chattering"):
         assert k in meta, k
+    assert meta["n_lost"] == int(res.arrays["lost"].sum()) and meta["dt_check"] == []  # no best cell asked for
     assert meta["rollouts"] == 18 and meta["n_devices"] == 2 and meta["dtype"] == "float64"
     assert meta["chunk"] == 2 and meta["n_chunks"] == 5
     assert os.path.exists(os.path.join(out, "spec.toml"))
@@ -379,6 +381,9 @@ metric = "e_rms"
     res = app_sweep.run_spec(_write(tmp_path, text), str(tmp_path / "o"), progress=False, sensitivity=True)
     assert res.arrays["diverged"].tolist() == [[False, False], [True, True]]
     assert res.meta["n_diverged"] == 2
+    # a diverged run is lost too (metrics.py); meta counts the lost runs beside the diverged
+    lost = res.arrays["lost"]
+    assert lost.dtype == bool and lost[res.arrays["diverged"]].all() and res.meta["n_lost"] == int(lost.sum())
     for k in METRIC_NAMES:
         assert np.all(np.isfinite(res.arrays[k].astype(float))), k
     assert res.arrays["d_e_rms_d_k_a"].shape == (2, 2)

@@ -15,6 +15,20 @@ reduced as the map's), best = "min" | "max" (the best cell the mask leaves: best
 mark = {X = value, Y = value, label = "..."} (a point inside the grid's range, e.g. the paper's
 gains). mask_map and best_cell compute them; heatmap_panels hands them to plots.sweep_heatmaps.
 
+Flagged cells (issue 28). A cell is flagged (flag_map) when any of its rollouts, after the
+panel's ``at`` slice, is chattering or lost (FLAGGED; a diverged rollout is lost too, so a cell
+where only some rollouts diverged is flagged; one where all diverged has no value and its own
+mark). A flagged cell keeps its value but is hatched with the mask (the mask text gains what
+the flagged cells hold: "U_peak > 24 V; chattering or lost", "...; diverged" for some diverged
+rollouts) and is never the best cell. Without such flags in the results (older
+results.npz) only the diverged rollouts flag a cell.
+
+The dt/2 check (issue 28). After a sweep the shell re-runs the rollouts of each best cell with
+the step halved (half_step: the static Config with dt = step / 2, so that a control period
+stays a whole multiple of the step) through the same batch functions, and reduces them as the
+panel does (dt_check_plan, cell_value, dt_check_record); meta.json keeps the records and a
+panel whose metric moved more than DT_CHECK_TOL says so in its title (dt_check_text).
+
 Library use: ``parse_spec(dict)`` or ``parse_toml(text)`` give a validated Spec;
 ``row_values(spec, start, stop)`` the parameter values of rollouts [start, stop) and
 ``base_params(spec)`` the rest, for ``batch.run_batch``; ``shape_results`` turns the flat
@@ -59,8 +73,13 @@ STATIC_AXES = ("control_period", "delay")
 REDUCE = ("min", "mean", "max")
 #: metrics a heatmap may show (every float metric of a batch: sim.rollout's and the objective)
 FLOAT_METRICS = tuple(m for m in METRIC_NAMES if m not in FLAG_METRICS) + ("objective",)
-#: boolean outputs (per rollout): diverged, chattering
+#: boolean outputs (per rollout): settled, chattering, lost, hardware, diverged
 FLAGS = tuple(FLAG_METRICS)
+#: the flags that keep a cell from being a heatmap's best cell (any of its rollouts raised; a
+#: diverged rollout counts as lost, as metrics.py defines it): hatched with the mask
+FLAGGED = ("chattering", "lost")
+#: the best cell's panel metric may move by this fraction at dt/2 before its title says so
+DT_CHECK_TOL = 0.01
 
 #: units of the parameters and metrics, for axis labels
 UNITS = {
@@ -69,7 +88,8 @@ UNITS = {
     "k_b": "1/s", "lam": "1/s", "alpha0": "-", "Kp": "1/s$^2$", "Ki": "1/s$^3$", "Kd": "1/s",
     "t_s": "s", "x0": "m", "y0": "m", "theta0": "rad", "vx0": "m/s", "vy0": "m/s", "omega0": "rad/s",
     "e_x_rms": "m", "e_y_rms": "m", "e_rms": "m", "e_ss_rms": "m", "e_max": "m",
-    "U_A_rms": "V", "U_B_rms": "V", "U_C_rms": "V", "U_peak": "V", "alpha_max": "-", "objective": "-",
+    "U_A_rms": "V", "U_B_rms": "V", "U_C_rms": "V", "U_rms": "V", "U_tv": "V/s", "U_peak": "V",
+    "alpha_max": "-", "objective": "-",
     "U_max": "V", "noise_q": "m, rad", "noise_v": "m/s, rad/s", "noise_seed": "-",
     "control_period": "s", "delay": "periods",
     "U_peak_ss": "V", "U_cmd_peak": "V", "sat_frac": "-", "U_excess2": "V$^2$",
@@ -81,6 +101,7 @@ METRIC_TEXT = {
     "e_x_rms": "RMS error in X", "e_y_rms": "RMS error in Y", "e_rms": "RMS tracking error",
     "e_ss_rms": r"RMS error after $t_s$", "e_max": r"max $\|e\|$ after $t_s$",
     "U_A_rms": "RMS voltage, wheel A", "U_B_rms": "RMS voltage, wheel B", "U_C_rms": "RMS voltage, wheel C",
+    "U_rms": "RMS wheel voltage", "U_tv": r"voltage activity after $t_s$",
     "U_peak": "peak wheel voltage", "alpha_max": r"max $\tilde\alpha$", "U_peak_ss": r"peak voltage after $t_s$",
     "U_cmd_peak": "peak commanded voltage", "sat_frac": "fraction of time saturated",
     "U_excess2": r"mean squared excess over $U_{\max}$", "t_settle": "settling time",
@@ -625,7 +646,13 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
 
 def row_values(spec: Spec, start: int, stop: int, samples: Optional[dict] = None) -> np.ndarray:
     """Parameter values of rollouts [start, stop): (stop - start, len(spec.swept)), float64."""
-    idx = np.unravel_index(np.arange(start, stop, dtype=np.int64), spec.shape)
+    return values_at(spec, np.arange(start, stop, dtype=np.int64), samples)
+
+
+def values_at(spec: Spec, rows, samples: Optional[dict] = None) -> np.ndarray:
+    """Parameter values of the rollouts ``rows`` (global row indices, any order):
+    (len(rows), len(spec.swept)), float64, as ``row_values``."""
+    idx = np.unravel_index(np.asarray(rows, dtype=np.int64), spec.shape)
     cols = [spec.grid[k][i] for k, i in zip(spec.grid, idx) if k not in spec.static]
     if spec.random:
         samples = sample_random(spec.random) if samples is None else samples
@@ -714,6 +741,33 @@ def table_rows(spec: Spec, arrays: dict, start: int, stop: int) -> np.ndarray:
 
 # ---------------------------------------------------------------- heatmaps (data; plots.py draws)
 
+def _arrange(spec: Spec, arr, x: str, y: str, at: dict = None) -> np.ndarray:
+    """``arr`` (shaped like the results) sliced at ``at`` ({axis: index}) and laid out as
+    (len(y), len(x), the rest): the rollouts of each heatmap cell along the last axis."""
+    at = at or {}
+    axes = list(spec.axes)
+    arr = np.asarray(arr)[tuple(at[a] if a in at else slice(None) for a in axes)]
+    kept = [a for a in axes if a not in at]
+    order = [kept.index(y), kept.index(x)] + [i for i, a in enumerate(kept) if a not in (x, y)]
+    return np.transpose(arr, order).reshape(len(spec.grid[y]), len(spec.grid[x]), -1)
+
+
+def _reduce_last(vals, div, reduce: str) -> np.ndarray:
+    """min, mean or max over the last axis of the values whose rollout did not diverge and that
+    are finite; NaN where none is left."""
+    vals = np.asarray(vals, dtype=float)
+    good = ~np.asarray(div, dtype=bool) & np.isfinite(vals)
+    n_good = good.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if reduce == "mean":
+            out = np.where(good, vals, 0.0).sum(axis=-1) / n_good
+        elif reduce == "min":
+            out = np.where(good, vals, np.inf).min(axis=-1)
+        else:
+            out = np.where(good, vals, -np.inf).max(axis=-1)
+    return np.where(n_good > 0, out, np.nan)
+
+
 def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str = "mean", at: dict = None):
     """A 2-D map (len(y), len(x)) of output ``name``, diverged rollouts excluded.
 
@@ -721,28 +775,9 @@ def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str 
     max over the rollouts that did not diverge. Returns (values, n_diverged, n_total) per cell;
     a cell whose rollouts all diverged has value NaN and n_diverged == n_total (plots mark it).
     """
-    at = at or {}
-    axes = list(spec.axes)
-    vals = np.asarray(arrays[name], dtype=float)
-    div = np.asarray(arrays["diverged"], dtype=bool)
-    index = tuple(at[a] if a in at else slice(None) for a in axes)
-    vals, div = vals[index], div[index]
-    kept = [a for a in axes if a not in at]
-    order = [kept.index(y), kept.index(x)] + [i for i, a in enumerate(kept) if a not in (x, y)]
-    vals = np.transpose(vals, order).reshape(len(spec.grid[y]), len(spec.grid[x]), -1)
-    div = np.transpose(div, order).reshape(vals.shape)
-    good = ~div & np.isfinite(vals)
-    n_good = good.sum(axis=-1)
-    masked = np.where(good, vals, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        if reduce == "mean":
-            out = masked.sum(axis=-1) / n_good
-        elif reduce == "min":
-            out = np.where(good, vals, np.inf).min(axis=-1)
-        else:
-            out = np.where(good, vals, -np.inf).max(axis=-1)
-    out = np.where(n_good > 0, out, np.nan)
-    return out, div.sum(axis=-1), np.full(n_good.shape, vals.shape[-1])
+    vals = _arrange(spec, np.asarray(arrays[name], dtype=float), x, y, at)
+    div = _arrange(spec, np.asarray(arrays["diverged"], dtype=bool), x, y, at)
+    return _reduce_last(vals, div, reduce), div.sum(axis=-1), np.full(vals.shape[:2], vals.shape[-1])
 
 
 #: mathtext symbols of the grid parameters (axis labels): a name that is its symbol's spelling
@@ -801,16 +836,45 @@ def mask_text(h: dict) -> str:
     return f"{metric} {op} {value:g}" + ("" if unit == "-" else f" {unit}")
 
 
-def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list) -> list:
+def flag_map(spec: Spec, arrays: dict, h: dict):
+    """The flagged cells of heatmap h: (flagged (len(y), len(x)) bool, text).
+
+    A cell is flagged when any of its rollouts (after h's ``at`` slice) raised a flag of
+    FLAGGED (chattering, lost) or diverged (a diverged rollout is lost, metrics.py), unless all
+    of them diverged (no value; such a cell has its own mark). ``text`` names what the flagged
+    cells hold ("chattering", "lost" (without diverging), "diverged", joined by " or "; None
+    when no cell is flagged).
+    """
+    div = _arrange(spec, np.asarray(arrays["diverged"], dtype=bool), h["x"], h["y"], h["at"])
+    per = {f: _arrange(spec, np.asarray(arrays[f], dtype=bool), h["x"], h["y"], h["at"]) & ~div
+           for f in FLAGGED if f in arrays}
+    per["diverged"] = div
+    kinds = {f: v.any(axis=-1) for f, v in per.items()}
+    flagged = ~div.all(axis=-1) & np.logical_or.reduce(list(kinds.values()))
+    met = [f for f in FLAGGED + ("diverged",) if f in kinds and np.any(kinds[f] & flagged)]
+    return flagged, (" or ".join(met) if met else None)
+
+
+def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list, check: Optional[dict] = None) -> list:
     """Inputs for plots.sweep_heatmaps: one dict per panel.
 
     Each: values, n_diverged, n_total (reduce_map), label (colourbar), name, unit, title, signed
     (a derivative), log_colour (True: log colour scale whenever the values are > 0, the
-    LOG_COLOUR_METRICS; None: follow the data), masked (mask_map; None without a mask), mask
-    (its text), best ((row, column) of the best cell the mask leaves, on the heatmap's own
-    metric only, or None) with how, and mark ({x, y, label} or None).
+    LOG_COLOUR_METRICS; None: follow the data), masked (mask_map or the flagged cells, flag_map,
+    or both; None when neither hides a cell), mask (its text: "U_peak > 24 V; chattering or
+    lost"), flagged (flag_map's cells), best ((row, column) of the best cell the mask and the
+    flags leave, on the heatmap's own metric only, or None) with how, and mark ({x, y, label}
+    or None). The flagged cells keep their values (hatched only).
+
+    check: the heatmap's dt/2 record (dt_check_record); when it moved (more than DT_CHECK_TOL)
+    the title of the heatmap's own metric says so (dt_check_text).
     """
     masked = mask_map(spec, arrays, h)
+    texts = [mask_text(h)] if h.get("mask") else []
+    flagged, flag_text = flag_map(spec, arrays, h)
+    if flagged.any():
+        masked = flagged if masked is None else masked | flagged
+        texts.append(flag_text)
     panels = []
     for name in names:
         vals, ndiv, ntot = reduce_map(spec, arrays, name, h["x"], h["y"], h["reduce"], h["at"])
@@ -823,12 +887,117 @@ def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list) -> list:
             label, unit = label_of(name), UNITS.get(name)
             title = f"{name}: {METRIC_TEXT[name]}" if name in METRIC_TEXT else name
         how = h.get("best") if name == h["metric"] else None
+        best = best_cell(vals, masked, how) if how else None
+        moved = dt_check_text(check) if check and how and best is not None \
+            and tuple(check.get("index") or ()) == best else None
+        if moved:
+            title += "\n" + moved
         panels.append(dict(values=vals, n_diverged=ndiv, n_total=ntot, label=label, signed=name.startswith("d_"),
                            name=name, unit=unit, title=title,
                            log_colour=True if name in LOG_COLOUR_METRICS else None,
-                           masked=masked, mask=mask_text(h) if h.get("mask") else None,
-                           best=best_cell(vals, masked, how) if how else None, how=how, mark=h.get("mark")))
+                           masked=masked, mask="; ".join(texts) if texts else None, flagged=flagged,
+                           best=best, how=how, mark=h.get("mark")))
     return panels
+
+
+# ---------------------------------------------------------------- the dt/2 check of the best cells
+
+def cell_rows(spec: Spec, h: dict, cell) -> np.ndarray:
+    """Global row indices of the rollouts of heatmap h's cell (row, column) = (y index, x
+    index), after h's ``at`` slice, in the order its reduction sees them (reduce_map)."""
+    i, j = cell
+    lists = [np.array([i]) if a == h["y"] else np.array([j]) if a == h["x"]
+             else np.array([h["at"][a]]) if a in h["at"] else np.arange(n)
+             for a, n in zip(spec.axes, spec.shape)]
+    return np.ravel_multi_index(np.meshgrid(*lists, indexing="ij"), spec.shape).reshape(-1).astype(np.int64)
+
+
+def cell_value(values, diverged, reduce: str) -> float:
+    """One cell's value from its rollouts' values and diverged flags, as reduce_map reduces."""
+    v = np.asarray(values, dtype=float).reshape(1, -1)
+    return float(_reduce_last(v, np.asarray(diverged, dtype=bool).reshape(1, -1), reduce)[0])
+
+
+def half_step(cfg: Config) -> Config:
+    """``cfg`` with the step halved: dt = step / 2, so that n_steps doubles exactly and a control
+    period (a whole multiple of the step) stays one. Raises ValueError when Config refuses it."""
+    return dataclasses.replace(cfg, dt=cfg.step / 2)
+
+
+def _json_float(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def dt_check_plan(spec: Spec, arrays: dict) -> list:
+    """What the dt/2 check re-runs: one JSON-able dict per [[heatmap]] with best = min|max.
+
+    Each: heatmap (name), metric, best, reduce, at ({axis: value}), and either cell ({x: value,
+    y: value}), index ([row, column] of the star), rows (the cell's global row indices,
+    cell_rows), n_rollouts, dt (the sweep's step), value_dt (the cell's value, cell_value); or
+    cell None and skipped (why: no cell left by the mask and the flags).
+    """
+    plans = []
+    for h in spec.heatmaps:
+        if not h.get("best"):
+            continue
+        metric = h["metric"]
+        (p,) = heatmap_panels(spec, arrays, h, [metric])
+        rec = dict(heatmap=h["name"], metric=metric, best=h["best"], reduce=h["reduce"],
+                   at={a: float(spec.grid[a][k]) for a, k in h["at"].items()})
+        if p["best"] is None:
+            plans.append(dict(rec, cell=None, skipped="no cell left by the mask and the flags"))
+            continue
+        i, j = p["best"]
+        rows = cell_rows(spec, h, (i, j))
+        value = cell_value(np.asarray(arrays[metric]).reshape(-1)[rows],
+                           np.asarray(arrays["diverged"]).reshape(-1)[rows], h["reduce"])
+        group = sorted({int(r) // spec.group_size for r in rows})
+        plans.append(dict(rec, cell={h["x"]: float(spec.grid[h["x"]][j]), h["y"]: float(spec.grid[h["y"]][i])},
+                          index=[i, j], rows=[int(r) for r in rows], n_rollouts=int(rows.size),
+                          dt=float(spec.groups[group[0]].step), value_dt=_json_float(value)))
+    return plans
+
+
+def dt_check_record(plan: dict, outputs: Optional[dict] = None, dt_half: Optional[float] = None,
+                    skipped: Optional[str] = None) -> dict:
+    """A dt/2 check as meta.json keeps it: the plan (dt_check_plan) without its rows, with
+    dt_half, value_dt2 (the cell's value from the rollouts re-run at dt/2: ``outputs``,
+    {name: (n_rollouts,) array} in the plan's row order), rel_change = |value_dt2 - value_dt| /
+    |value_dt| (None where undefined: a value of 0 at dt that moved, or no value), moved (more
+    than DT_CHECK_TOL, or undefined), and the re-run's n_diverged, n_lost, n_chattering; or
+    skipped (why) when the re-run could not be made."""
+    rec = {k: v for k, v in plan.items() if k != "rows"}
+    if plan.get("cell") is None or skipped is not None or outputs is None:
+        if skipped is not None:
+            rec["skipped"] = skipped
+        return rec
+    v1 = plan["value_dt"]
+    v2 = cell_value(outputs[plan["metric"]], outputs["diverged"], plan["reduce"])
+    if v1 is None or not math.isfinite(v2):
+        rel = None
+    elif v1 == 0:
+        rel = 0.0 if v2 == 0 else None
+    else:
+        rel = abs(v2 - v1) / abs(v1)
+    rec.update(dt_half=None if dt_half is None else float(dt_half), value_dt2=_json_float(v2),
+               rel_change=rel, moved=bool(rel is None or rel > DT_CHECK_TOL),
+               **{f"n_{f}": int(np.count_nonzero(outputs[f])) for f in ("diverged", "lost", "chattering")
+                  if f in outputs})
+    return rec
+
+
+def dt_check_text(rec: Optional[dict]) -> Optional[str]:
+    """The title line of a best cell whose metric moved at dt/2 ("best cell: e_ss_rms moves
+    3.2% at dt/2"), or None when it did not move (or was not checked)."""
+    if not rec or not rec.get("moved"):
+        return None
+    m, rel = rec["metric"], rec.get("rel_change")
+    if rel is not None:
+        return f"best cell: {m} moves {100 * rel:.1f}% at dt/2"
+    if rec.get("value_dt2") is None:
+        return f"best cell: {m} has no value at dt/2 (every rollout diverged)"
+    return f"best cell: {m} moves from {rec['value_dt']:.3g} to {rec['value_dt2']:.3g} at dt/2"
 
 
 def heatmap_title(spec: Spec, h: dict) -> str:

@@ -7,7 +7,9 @@ chunk is written atomically to DIR/chunks/, so an interrupted sweep keeps its wo
 ``--resume`` finishes it with results identical to an uninterrupted run.
 
 Outputs in DIR: results.npz, results.csv, meta.json, one PNG per heatmap, a copy of the spec
-(spec.toml, or spec.json for a spec given as a dict).
+(spec.toml, or spec.json for a spec given as a dict). After the chunks, the rollouts of each
+best cell run once more at dt/2 (``dt_checks``, one small batch); meta.json keeps the records
+(dt_check) beside the counts n_diverged, n_lost and n_chattering.
 
 Library use: ``run_spec(spec_or_path, out_dir)`` returns a SweepResult (arrays as in
 results.npz, meta as in meta.json, figure paths); ``figs_8_9(out_dir)`` runs the shipped
@@ -464,18 +466,29 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
         "rollout_steps_per_s_steady": ((computed - first[0]) * spec.cfg.n_steps / (run_s - first[1])
                                        if first and computed > first[0] else None),
         "first_chunk_s": first[1] if first else None,
-        "n_diverged": None, "n_chattering": None,
+        "n_diverged": None, "n_chattering": None, "n_lost": None, "dt_check": [],
     }
-    arrays, figures, err = {}, [], None
+    arrays, figures, err, plans = {}, [], None, None
     if writer:  # process 0 alone reads the chunks back and writes the results
-        names = output_names(spec, sensitivity)
         try:
             arrays = assemble(spec, out_dir, n_chunks, rows, samples)
             meta["n_diverged"] = int(np.count_nonzero(arrays["diverged"]))
-            meta["n_chattering"] = int(np.count_nonzero(arrays["chattering"])) if "chattering" in arrays else None
+            for f in ("chattering", "lost"):
+                meta[f"n_{f}"] = int(np.count_nonzero(arrays[f])) if f in arrays else None
+            plans = core.dt_check_plan(spec, arrays)
+        except (ValueError, OSError) as e:
+            err = e
+    # the best cells again at dt/2, on every process (the runner spans the devices of all)
+    t_check = time.perf_counter()
+    meta["dt_check"] = dt_checks(spec, dist.share(plans, err), devices=devices, samples=samples)
+    meta["dt_check_s"] = time.perf_counter() - t_check
+    err = None
+    if writer:
+        names = output_names(spec, sensitivity)
+        try:
             try:
                 write_results(spec, out_dir, arrays, meta, samples)
-                figures = write_heatmaps(spec, out_dir, arrays, sensitivity)
+                figures = write_heatmaps(spec, out_dir, arrays, sensitivity, checks=meta["dt_check"])
                 meta["wall_s"] = time.perf_counter() - t_start
                 if computed:
                     meta["rollout_steps_per_s"] = steps / meta["wall_s"]
@@ -524,15 +537,71 @@ def write_results(spec: core.Spec, out_dir: str, arrays: dict, meta: dict = None
         files.write_json(os.path.join(out_dir, "spec.json"), spec.resolved)
 
 
-def write_heatmaps(spec: core.Spec, out_dir: str, arrays: dict, sensitivity: bool = False) -> list:
-    """One PNG per [[heatmap]] (and, with sensitivities, one per heatmap and grid parameter)."""
+def dt_checks(spec: core.Spec, plans: list, devices: Optional[int] = None, samples=None) -> list:
+    """Run the dt/2 check of core.dt_check_plan: the rollouts of every best cell once more with
+    the step halved (core.half_step of their static group's Config), through batch.make_runner
+    and batch.run_chunk as the sweep runs them, in one small batch per static group. With
+    measurement noise each contiguous run of rows keeps its global rollout indices (the same
+    noise as in the sweep). Returns the records (core.dt_check_record) for meta.json; a group
+    whose halved step Config refuses gives records with ``skipped``. Every process calls this
+    with the same plans (several processes: the runner spans them all)."""
+    from .. import batch
+    todo = [p for p in plans or () if p.get("rows")]
+    if not todo:
+        return [core.dt_check_record(p) for p in plans or ()]
+    rows = np.unique(np.concatenate([np.asarray(p["rows"], np.int64) for p in todo]))
+    size = spec.group_size
+    outputs, skipped, dt_half = {}, {}, {}
+    for g in np.unique(rows // size):
+        mine = rows[rows // size == g]
+        try:
+            cfg = core.half_step(spec.groups[int(g)])
+        except ValueError as err:
+            skipped[int(g)] = f"dt/2 is not a valid step: {messages.one_line(err)}"
+            continue
+        dt_half[int(g)] = cfg.step
+        # without noise the rollout index changes nothing: one segment; with it, contiguous runs
+        cuts = np.flatnonzero(np.diff(mine) != 1) + 1 if cfg.sensor_noise else []
+        segments = np.split(mine, cuts)
+        n_dev = batch.device_mesh(devices).size
+        runner = batch.make_runner(cfg, spec.swept, core.even_chunk(max(map(len, segments)), None, n_dev,
+                                                                     batch.DEFAULT_CHUNK), devices)
+        base = core.base_params(spec)
+        for seg in segments:
+            for a in range(0, len(seg), runner.rows):
+                part = seg[a:a + runner.rows]
+                out = batch.run_chunk(runner, core.values_at(spec, part, samples), base, int(part[0]))
+                for r, k in enumerate(part):
+                    outputs[int(k)] = {name: v[r] for name, v in out.items()}
+    records = []
+    for p in plans:
+        if not p.get("rows"):
+            records.append(core.dt_check_record(p))
+            continue
+        groups = {int(r) // size for r in p["rows"]}
+        why = next((skipped[g] for g in sorted(groups) if g in skipped), None)
+        if why is not None:
+            records.append(core.dt_check_record(p, skipped=why))
+            continue
+        names = outputs[int(p["rows"][0])].keys()
+        out = {name: np.array([outputs[int(r)][name] for r in p["rows"]]) for name in names}
+        records.append(core.dt_check_record(p, out, dt_half=dt_half[min(groups)]))
+    return records
+
+
+def write_heatmaps(spec: core.Spec, out_dir: str, arrays: dict, sensitivity: bool = False,
+                   checks: Optional[list] = None) -> list:
+    """One PNG per [[heatmap]] (and, with sensitivities, one per heatmap and grid parameter);
+    ``checks``: the dt/2 records (dt_checks), whose moves the best cells' titles name."""
     from . import plots
     paths = []
+    by_name = {c["heatmap"]: c for c in checks or ()}
     for h in spec.heatmaps:
         kw = dict(core.heatmap_axes(spec, h["x"], h["y"]), title=core.heatmap_title(spec, h))
         for stem, names in core.heatmap_outputs(spec, h, sensitivity):
             path = os.path.join(out_dir, stem + ".png")
-            files.save_figure(plots.sweep_heatmaps(core.heatmap_panels(spec, arrays, h, names), **kw), path)
+            panels = core.heatmap_panels(spec, arrays, h, names, check=by_name.get(h["name"]))
+            files.save_figure(plots.sweep_heatmaps(panels, **kw), path)
             paths.append(path)
     return paths
 
@@ -563,8 +632,9 @@ def figs_8_9(out_dir: str, *, T: Optional[float] = None, dt: Optional[float] = N
     for fig, names, title in (("fig08", ["alpha_max"], r"Fig. 8: effect of $k_a$ and $k_b$ on max $\tilde\alpha$"),
                               ("fig09", ["e_rms", "e_ss_rms", "e_max"],
                                r"Fig. 9: effect of $k_a$ and $k_b$ on the tracking error")):
-        panels = [core.heatmap_panels(spec, res.arrays, by_metric.get(m, dict(plain, metric=m)), [m])[0]
-                  for m in names]
+        checks = {c["heatmap"]: c for c in res.meta.get("dt_check") or ()}
+        panels = [core.heatmap_panels(spec, res.arrays, h, [m], check=checks.get(h.get("name")))[0]
+                  for m in names for h in [by_metric.get(m, dict(plain, metric=m))]]
         path = os.path.join(out_dir, f"{fig}.png")
         files.save_figure(plots.sweep_heatmaps(panels, title=f"{title}\n{core.heatmap_title(spec, plain)}", **kw),
                           path)
@@ -652,7 +722,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
         return None
     m = res.meta
     rate_s = _rate(m["rollout_steps_per_s"])
-    chat = f", {m['n_chattering']} chattering" if m.get("n_chattering") else ""
+    chat = "".join(f", {m[f'n_{f}']} {f}" for f in ("lost", "chattering") if m.get(f"n_{f}"))
     procs = f" on {m['processes']} processes" if m["processes"] > 1 else ""
     print(f"{m['rollouts']} rollouts ({m['computed_rollouts']} run, {m['n_diverged']} diverged{chat}) "
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
