@@ -13,7 +13,7 @@ closed-form geometry (trajectory.PLANAR) specialises its matrices, not the law.
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 
@@ -24,12 +24,10 @@ from .trajectory import path_and_derivatives
 
 
 class Controller(NamedTuple):
-    """A controller as pure functions (see the module docstring). gamma: ARC's Gamma_tilde form
-    ('eq51' or 'eq50'; what arc_tangent's written-out tangent of the ARC loop reads), None for others."""
+    """A controller as pure functions (see the module docstring)."""
     init: Callable
     apply: Callable
     adaptive: Callable
-    gamma: Optional[str] = None
 
 
 class Measurement(NamedTuple):
@@ -105,7 +103,7 @@ def arc_controller(con, gamma: str = "eq51") -> Controller:
         tau, alpha_dot, _ = arc_law(con, gamma, p, alpha, t, meas)
         return tau, alpha_dot
 
-    return Controller(init, apply, lambda p, alpha: alpha, gamma)
+    return Controller(init, apply, lambda p, alpha: alpha)
 
 
 def pid_controller(con) -> Controller:

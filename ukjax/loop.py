@@ -19,7 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuator, arc_tangent, control, robot, xla
+from . import actuator, control, robot, xla
 from .metrics import GridPoint
 from .numerics import computed_once, sincos_fused
 
@@ -56,20 +56,14 @@ def field_parts(ctrl: control.Controller, p, t, y: LoopState):
     return LoopState(y.q_dot, q_ddot, ctrl_dot), tau
 
 
-def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none",
-                 written_tangent: bool = False):
+def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none"):
     """The closed-loop field (t, y, with_out) -> (dy, GridPoint or None) for the integrator.
 
     saturation: None for the ideal actuator (no limit: F = (1 + dT1) tau exactly, U formed only
     at grid points), else 'hard' or 'smooth': the actuator stage with the limit p.U_max.
     anti_windup: 'freeze' stops the controller's state while a wheel saturates.
-    written_tangent: where arc_tangent covers the loop (ARC, planar constraint, ideal actuator),
-    differentiate the field by its written-out tangent instead of JAX's derived one: the same
-    values, a cheaper reverse mode (sim.rollout asks for it under checkpoints).
     """
     parts = functools.partial(field_parts, ctrl)
-    if written_tangent and arc_tangent.applies(con, ctrl, saturation):
-        parts = arc_tangent.with_tangent(con, ctrl, parts)
     # The four stages and the grid point call one jitted function of (p, t, y): JAX traces it,
     # and differentiates, batches and lowers its jaxpr, once instead of five times (a tune's train
     # step traces in half the time). XLA inlines the calls: the same program, the same values.

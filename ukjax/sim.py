@@ -246,10 +246,7 @@ def rollout(cfg: Config, p: Params, index=0):
             record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
             compensate=compensate)
     else:
-        # reverse mode (checkpoints) differentiates the field by its written-out tangent where
-        # arc_tangent covers it (2-18% faster; forward mode is faster with JAX's own)
-        field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup,
-                                  written_tangent=bool(cfg.remat_every))
+        field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup)
 
         def record(t, y):
             _, g = field(t, y, True)
