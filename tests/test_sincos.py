@@ -3,14 +3,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import pytest
 
 from ukjax import xla
-from ukjax.numerics import sincos, sincos_fused
+from ukjax.numerics import sincos
 
 
-@pytest.mark.parametrize("sincos", [sincos, sincos_fused], ids=["materialised", "fused"])
-def test_values_match_libm(sincos):
+def test_values_match_libm():
     rng = np.random.default_rng(0)
     x = np.concatenate([np.linspace(-20.0, 20.0, 40001), rng.uniform(-1e6, 1e6, 20000),
                         np.pi / 4 * np.arange(-16, 17), [0.0, -0.0, 1e-300, 5e-324, -1e-8]])
@@ -22,8 +20,7 @@ def test_values_match_libm(sincos):
     np.testing.assert_allclose(np.asarray(s)[small], np.sin(x[small]), rtol=2.3e-16, atol=0)
 
 
-@pytest.mark.parametrize("sincos", [sincos, sincos_fused], ids=["materialised", "fused"])
-def test_derivatives_and_vmap(sincos):
+def test_derivatives_and_vmap():
     x = jnp.array([-3.0, -0.4, 0.0, 0.9, 2.5, 7.0])
     ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
     dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
@@ -47,8 +44,8 @@ def test_computed_once_is_exact_and_keeps_gradients():
     value, keeps NaN and inf where they are, and differentiates as the identity."""
     from ukjax.numerics import computed_once
     x = jnp.array([-3.0, -0.0, 0.0, 1e-300, 2.5, 1e300, jnp.inf, jnp.nan])
-    s, c = xla.jit(lambda v: computed_once(sincos_fused(v), v))(x)
-    s0, c0 = xla.jit(sincos_fused)(x)
+    s, c = xla.jit(lambda v: computed_once(sincos(v), v))(x)
+    s0, c0 = xla.jit(sincos)(x)
     np.testing.assert_array_equal(np.asarray(s), np.asarray(s0))  # bitwise, NaN where they are
     np.testing.assert_array_equal(np.asarray(c), np.asarray(c0))
     y = jnp.array([-2.0, 0.5, 7.0])

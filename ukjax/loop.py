@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from . import actuator, control, robot, xla
 from .metrics import GridPoint
-from .numerics import computed_once, sincos_fused
+from .numerics import computed_once, sincos
 
 
 class LoopState(NamedTuple):
@@ -77,7 +77,7 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
         meas = sensor(p, y)
         tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
         # the measured heading is the true one here: one sin/cos, computed once
-        sc = computed_once(sincos_fused(y.q[2]), y.q[2])
+        sc = computed_once(sincos(y.q[2]), y.q[2])
         U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
         U = actuator.saturate(U_cmd, p.U_max, saturation)
         force = robot.motor_force(p, y.q[2], U, sc)
@@ -91,7 +91,7 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
             if not with_out:
                 return dy, None
             meas = sensor(p, y)
-            sc = computed_once(sincos_fused(meas.q[2]), meas.q[2])
+            sc = computed_once(sincos(meas.q[2]), meas.q[2])
             U = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
             return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), None)
         dy, U, U_cmd = limited_parts(p, t, y)
@@ -132,7 +132,7 @@ def normals(key, j, n: int, dtype):
         u1 = (h1.astype(dtype) + 0.5) / 4294967296.0  # in (0, 1)
         u2 = (h2.astype(dtype) + 0.5) / 4294967296.0
         r = jnp.sqrt(-2.0 * jnp.log(u1))
-        s, c = sincos_fused(2.0 * jnp.pi * u2)
+        s, c = sincos(2.0 * jnp.pi * u2)
         out += [r * c, r * s]
     return list(computed_once(tuple(out[:n]), u1))  # each draw once, not once per consumer
 

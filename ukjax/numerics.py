@@ -115,39 +115,19 @@ def _sincos_poly(x):
 
 
 @jax.custom_jvp
-def sincos_fused(x):
-    """``sincos`` without the materialisation: for a stage whose consumers fuse with it (the
-    held-voltage plant of sampled control), where a barrier would split the step's fusion."""
-    x = jnp.asarray(x)
-    if x.dtype != jnp.float64:
-        return jnp.sin(x), jnp.cos(x)
-    return _sincos_poly(x)
-
-
-@sincos_fused.defjvp
-def _sincos_fused_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    s, c = sincos_fused(x)
-    return (s, c), (c * dx, -s * dx)
-
-
-@jax.custom_jvp
 def sincos(x):
     """(sin x, cos x) from one range reduction and two short polynomials, all elementwise.
 
-    XLA:CPU lowers float64 sin and cos to scalar libm calls (about 30% of the batched step's
-    time); this form vectorises. Within 2 ulp of libm for |x| < 1e6 (a larger angle means the
-    rollout has diverged). The result passes an optimization_barrier, meant to keep XLA from
-    recomputing the polynomials inside every consumer; on XLA:CPU (jaxlib 0.10.2) the barrier is
-    expanded before fusion, so it compiles to the same kernels as ``sincos_fused`` (measured:
-    benchmarks/RESULTS.md); ``computed_once`` is what materialises a value there.
-    float32 and lower use jnp.sin, jnp.cos.
+    XLA:CPU lowers float64 sin and cos to scalar libm calls; this form vectorises (see
+    xla.py's header). Within 2 ulp of libm for |x| < 1e6 (a larger angle means the rollout has
+    diverged). float32 and lower use jnp.sin, jnp.cos. ``computed_once`` is what keeps XLA from
+    recomputing the polynomials inside every consumer, where that matters.
     Derivatives: d sin = cos dx, d cos = -sin dx (custom_jvp), any order.
     """
     x = jnp.asarray(x)
     if x.dtype != jnp.float64:
         return jnp.sin(x), jnp.cos(x)
-    return jax.lax.optimization_barrier(_sincos_poly(x))
+    return _sincos_poly(x)
 
 
 @sincos.defjvp

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .numerics import sincos, sincos_fused
+from .numerics import sincos
 
 PHI = jnp.pi / 3  # angle phi of eq. (2): 120 degree wheel spacing
 
@@ -89,7 +89,7 @@ def motor_force(p, theta, U, sc=None):
     sc: (sin theta, cos theta) if the caller has them; else computed here without a fusion
     barrier (this runs inside every RK4 stage of a limited or sampled loop).
     """
-    s, c = sincos_fused(theta) if sc is None else sc
+    s, c = sincos(theta) if sc is None else sc
     sm, cm, sp, cp = _shifted(s, c)
     k = (1.0 + p.dT1) * p.T1
     return (k * (-s * U[0] + sm * U[1] + sp * U[2]),

@@ -226,11 +226,9 @@ def rollout(cfg: Config, p: Params, index=0):
     con = cfg.constraint
     ctrl = control.make(con, cfg.controller, cfg.gamma)
     y0 = loop.initial_state(ctrl, p)
-    if cfg.remat_every:  # the initial state has a tangent, as the loop gives it (see _depending)
-        y0 = jax.tree.map(lambda a: a + zero.astype(a.dtype), y0)
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
-    observer = _depending(M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period,
-                                   needs=cfg.metrics, path_size=path_size(con, cfg.n_steps * cfg.step)), zero)
+    observer = M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period,
+                        needs=cfg.metrics, path_size=path_size(con, cfg.n_steps * cfg.step))
     if cfg.sampled:
         at_sample, hold_field, grid_point = loop.sampled_stages(
             con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index)
@@ -313,27 +311,6 @@ def _spread_zero(p: Params, index):
     # field (one rollout's program: 11154 instructions, 5434 with it; benchmarks/RESULTS.md)
     (zero,) = computed_once((zero,), zero)
     return zero
-
-
-def _depending(observer: integrate.Observer, zero) -> integrate.Observer:
-    """The observer with ``zero`` added to every leaf of its initial accumulators (bools: or-ed
-    with zero != 0), so that they depend on the parameters as the loop will make them do.
-
-    The values are unchanged. Under vmap and jvp the accumulators then start batched and with
-    tangents, as they end up after one step; lax.scan's batching and JVP rules find which carries
-    are batched or have tangents by iterating over the loop body until nothing changes. With
-    the accumulators constant at the start, that took one or two more passes over the body per
-    rule. Still constant at the start: PID's integral (except in reverse mode, where rollout adds
-    the zero to the whole initial state) and float32's Kahan compensation (integrate.solve's
-    comp0); one more pass there.
-    """
-    init = observer.init
-
-    def with_zero(a):
-        if a.dtype == jnp.bool_:
-            return a | (zero != 0)
-        return a + zero.astype(a.dtype)
-    return observer._replace(init=lambda: jax.tree.map(with_zero, init()))
 
 
 def _finite_metrics(metrics: dict) -> dict:
