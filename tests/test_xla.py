@@ -8,22 +8,19 @@ import pytest
 from ukjax import xla
 
 
-def test_apply_adds_the_flag_once_and_keeps_the_users_flags():
+def test_apply_adds_the_flag_once_and_keeps_the_users_flags(monkeypatch):
     env = {}
-    xla._backends_started = lambda: False  # as in a fresh process  # noqa: E731
-    try:
-        assert xla.apply(env) and env["XLA_FLAGS"] == xla.FLAG
-        assert xla.apply(env) and env["XLA_FLAGS"] == xla.FLAG  # not twice
-        env = {"XLA_FLAGS": "--foo=1"}
-        assert xla.apply(env) and env["XLA_FLAGS"].split() == ["--foo=1", xla.FLAG]
-        # the user's own backend options win: left alone
-        env = {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_disable_slp_vectorizer=true"}
-        assert not xla.apply(env) and xla.FLAG not in env["XLA_FLAGS"]
-        for off in ("0", "off", "No", "false"):
-            env = {"UKJAX_XLA_DEFAULTS": off}
-            assert not xla.apply(env) and "XLA_FLAGS" not in env
-    finally:
-        del xla._backends_started
+    monkeypatch.setattr(xla, "_backends_started", lambda: False)  # as in a fresh process (undone after)
+    assert xla.apply(env) and env["XLA_FLAGS"] == xla.FLAG
+    assert xla.apply(env) and env["XLA_FLAGS"] == xla.FLAG  # not twice
+    env = {"XLA_FLAGS": "--foo=1"}
+    assert xla.apply(env) and env["XLA_FLAGS"].split() == ["--foo=1", xla.FLAG]
+    # the user's own backend options win: left alone
+    env = {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_disable_slp_vectorizer=true"}
+    assert not xla.apply(env) and xla.FLAG not in env["XLA_FLAGS"]
+    for off in ("0", "off", "No", "false"):
+        env = {"UKJAX_XLA_DEFAULTS": off}
+        assert not xla.apply(env) and "XLA_FLAGS" not in env
 
 
 def _fresh(code: str, **env) -> str:
