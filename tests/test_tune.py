@@ -45,6 +45,10 @@ def _run(argv, capsys):
     (["--set", "lam=0", "--params", "lam"], "cannot tune lam from 0.0"),
     (["--set", "k_c=-1"], "k_c must be > 0"),
     (["--set", "t_s=0.1"], "t_s must be smaller than T"),
+    (["--population", "1"], "--population must be an integer >= 2"),
+    (["--method", "foo"], "--method must be auto, gradient or cmaes, got 'foo'"),
+    (["--box", "0.5"], "--box must be a factor > 1"),
+    (["--box", "nan"], "--box must be a factor > 1"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, extra, msg):
     out = tmp_path / "run"
@@ -264,7 +268,10 @@ def test_tune_end_to_end_and_simulate_reproduces(tmp_path, capsys):
               "summary.json", "run.json"):
         assert os.path.getsize(os.path.join(out, f)) > 0, f
     s = _load(out, "summary.json")
-    assert set(s) == {"before", "after", "gradient", "objective", "diverged", "flags"}
+    assert set(s) == {"before", "after", "gradient", "objective", "diverged", "flags", "gradient_informative",
+                      "gradient_check", "method", "method_reason", "rollouts"}
+    # continuous, no limit: the gradient check passes and auto follows the gradient (issue 29)
+    assert s["gradient_informative"] is True and s["method"] == "gradient" and s["rollouts"] == 5
     assert s["diverged"] == {"plants": 1, "per_step": [0] * 5, "steps_with_diverged": 0}
     for when in ("before", "after"):  # the nominal run's flags and the held-out plants flagged
         assert s["flags"][when] == {f: {"nominal": s[when]["nominal"][f], "held_out_fraction": s[when]["held_out"][f]}
@@ -423,15 +430,18 @@ def test_nothing_tuned_returns_1_and_writes_no_gains(tmp_path, capsys):
 
 def test_huge_learning_rate_stays_finite_and_writes_nothing(tmp_path, capsys):
     """--lr 1e9 (issue 14): the updates stay within e^LOG_RANGE of the start (finite), no
-    RuntimeWarning, and a run without one usable step exits 1 with one line and no gains.json."""
+    RuntimeWarning, and a run without one usable step exits 1 with one line and no gains.json.
+    The gradient's loop (--method gradient): over a step of 1e9 the gradient check finds the
+    gradient uninformative (auto would run CMA-ES) and says so in one line of its own."""
     import warnings
     out = str(tmp_path / "lr")
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         # the settings of test_nothing_tuned_...: the same train step, compiled once
-        code = app_tune.run(out, T=0.3, set=["t_s=0.1"], params="k_c", steps=2, lr=1e9)
+        code = app_tune.run(out, T=0.3, set=["t_s=0.1"], params="k_c", steps=2, lr=1e9, method="gradient")
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 1 and len(err) == 1 and "no gains were written" in err[0], err
+    assert code == 1 and len(err) == 2 and "no gains were written" in err[1], err
+    assert "the gradient is not informative here" in err[0] and "--method gradient" in err[0], err
     assert not os.path.exists(os.path.join(out, "gains.json"))
 
 

@@ -20,6 +20,7 @@ EPILOG = ("`ukjax COMMAND --help` shows a command's flags with their defaults; `
 GAMMAS = ("eq51", "eq50")
 WORST = ("mean", "cvar", "max")
 GRADS = ("auto", "reverse", "forward")
+METHODS = ("auto", "gradient", "cmaes")
 
 
 def _configure_jax(x32: bool, devices: int | None = None):
@@ -223,13 +224,24 @@ def build_parser():
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
     _distributed(p)
 
-    p = sub.add_parser("tune", help="gradient-based gain tuning with optax")
+    p = sub.add_parser("tune", help="gain tuning: gradient (optax) where the gradient is informative, else CMA-ES")
     _common(p)
     _hardware(p)
     p.add_argument("--params", default=None, metavar="NAME,NAME,...",
                    help="comma-separated parameters to tune (default: all the controller's gains but alpha0)")
-    p.add_argument("--steps", type=int, default=100, metavar="N", help="optimiser (adam) steps")
-    p.add_argument("--lr", type=float, default=0.05, help="adam learning rate, on log(gain)")
+    p.add_argument("--steps", type=int, default=100, metavar="N", help="optimiser (adam) steps, or CMA-ES generations")
+    p.add_argument("--lr", type=float, default=0.05,
+                   help="adam learning rate, on log(gain); the gradient check measures over adam's first step, "
+                   "lr on every log gain")
+    p.add_argument("--method", default="auto", metavar=_braces(METHODS),
+                   type=_choice("--method", METHODS, "--method must be auto, gradient or cmaes, got {value!r}"),
+                   help="gradient (adam), cmaes (CMA-ES, evosax) or auto: the gradient where it predicts J's change "
+                   "over a step (summary.json: gradient_check), else CMA-ES")
+    p.add_argument("--population", type=int, default=None, metavar="N",
+                   help="CMA-ES candidates per generation, evaluated as one batch (default 16; >= 2)")
+    p.add_argument("--box", type=float, default=None, metavar="F",
+                   help="CMA-ES searches each gain within start/F .. start*F (default e^3 = 20.1; > 1); "
+                   "its initial step size is log(F)/3 in log(gain)")
     p.add_argument("--robust", type=int, default=None, metavar="N", help="average the objective over N sampled plants")
     p.add_argument("--worst", default="mean", metavar=_braces(WORST), type=_choice("--worst", WORST),
                    help="robust flavour: mean, cvar (mean of the worst 20%%) or max, over the --robust plants")

@@ -20,6 +20,12 @@ mismatch dT1, dT2 ~ base + U(-h, h) independently; initial position (x0, y0) and
 PRNGKey(seed) folded with 0; the held-out plants used to evaluate before and after tuning
 (``N_HELD_OUT`` of them, always, robust or not) from the same key folded with 1.
 
+Where the gradient lies (issue 29: under sampled control and a voltage limit dJ/du is exact but
+1e17-1e54, the landscape rough), ``gradient_check`` compares the derivative along a few random
+directions with the secant over the step tuning takes, and ``method='auto'`` then tunes by CMA-ES
+(evosax) instead, in log space within a box around the start, a generation's whole population
+(x plants) evaluated as one batched program (``population_objective``).
+
 Pure: no files, no printing, no progress bar (progress is a callback). ``tune_and_evaluate`` is
 what ``ukjax tune`` runs; ukjax.app.tune writes its outputs.
 """
@@ -79,7 +85,7 @@ class SettingError(ValueError):
     so that a caller can render them under its own names (the command line: its flags)."""
 
     #: the arguments of tune_and_evaluate that messages may name
-    ARGS = ("steps", "lr", "n_plants", "flavour", "mode", "names")
+    ARGS = ("steps", "lr", "n_plants", "flavour", "mode", "names", "method", "population", "box")
 
     def __init__(self, template: str, **values):
         self.template, self.values = template, values
@@ -259,15 +265,7 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
     simulate and sweeps run them: the same J, for comparisons).
     """
     names = tuple(names)
-    w = Weights() if weights is None else weights
-    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, 20 s: the loss's
-    # forward pass 8-24% faster, the reverse-mode gradient 0-4%; benchmarks/RESULTS.md, eighth round)
-    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
-
-    def one(p):
-        m, _ = rollout(cfg, p)
-        J = objective(m, w)
-        return J, ~m["diverged"] & jnp.isfinite(J)
+    one = _rollout_objective(cfg, weights, full_metrics)
 
     def loss(theta, plants):
         if not batched:
@@ -287,6 +285,22 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
         return reduce_batch(J, flavour, keep), jnp.sum((~keep).astype(jnp.int32))
 
     return loss
+
+
+def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metrics: bool = False) -> Callable:
+    """p -> (J, kept) of one rollout: J = objective(metrics, weights); kept: not flagged diverged
+    and J finite (objective_fn)."""
+    w = Weights() if weights is None else weights
+    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, 20 s: the loss's
+    # forward pass 8-24% faster, the reverse-mode gradient 0-4%; benchmarks/RESULTS.md, eighth round)
+    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
+
+    def one(p):
+        m, _ = rollout(cfg, p)
+        J = objective(m, w)
+        return J, ~m["diverged"] & jnp.isfinite(J)
+
+    return one
 
 
 def make_optimizer(lr: float) -> optax.GradientTransformation:
@@ -360,9 +374,17 @@ _WHAT = {"non-finite": "non-finite gradient of the objective", "exploding": "exp
          "diverged": "every training rollout diverged"}
 
 
+def start_state(theta0, lr: float):
+    """(theta0 as the loop's dtype, u0 = log theta0, the optimiser's initial state): where
+    optimise starts (and the gradient check, which hands optimise its first step)."""
+    theta0 = np.asarray(theta0, dtype=np.result_type(float) if jax.config.jax_enable_x64 else np.float32)
+    u = jnp.log(jnp.asarray(theta0))
+    return theta0, u, make_optimizer(lr).init(u)
+
+
 def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
              progress: Optional[Callable[[int, float], None]] = None,
-             n_plants: Optional[int] = None) -> TuneResult:
+             n_plants: Optional[int] = None, first=None) -> TuneResult:
     """Run ``steps`` updates of a train step from make_train_step and keep the best gains.
 
     The gradient is taken at the starting point and after every update (steps + 1 evaluations;
@@ -373,20 +395,19 @@ def optimise(step_fn: Callable, theta0, data, steps: int, lr: float,
     tuning stops. The best row is the good row with the fewest diverged training rollouts
     and, among those, the lowest loss (losses over different sets of kept plants are not
     comparable; a step that diverges fewer plants is better). n_plants: the number of training rollouts (the aux of the step counts
-    those left out), to name a step where all of them were 'diverged'.
+    those left out), to name a step where all of them were 'diverged'. first: step_fn's output at
+    the start (start_state), when the caller has it already (the gradient check): not recomputed.
     """
-    theta0 = np.asarray(theta0, dtype=np.result_type(float) if jax.config.jax_enable_x64 else np.float32)
-    u = jnp.log(jnp.asarray(theta0))
+    theta0, u, opt_state = start_state(theta0, lr)
     # every update stays within a factor e^LOG_RANGE of the start, so the gains (and a retreat
     # towards them) stay finite whatever the learning rate
     u_lo, u_hi = u - LOG_RANGE, u + LOG_RANGE
     u_good = None
-    opt_state = make_optimizer(lr).init(u)
     rows, bad, stop, g0 = [], 0, "", None
     best, best_key = 0, (math.inf, math.inf)
     t0 = time.perf_counter()
     for k in range(steps + 1):
-        u_new, state_new, loss, g, div, finite = step_fn(u, opt_state, data)
+        u_new, state_new, loss, g, div, finite = first if k == 0 and first is not None else step_fn(u, opt_state, data)
         u_new = jnp.clip(u_new, u_lo, u_hi)
         loss, div, g = float(loss), int(div), np.asarray(g)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -490,6 +511,14 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     Raises:
       ValueError: a tuned gain that is not > 0; t_s >= T (sim.check_run).
     """
+    step, theta0, data, n = train_setup(cfg, base, names, lr, plants, flavour, weights, mode)
+    return optimise(step, theta0, data, steps, lr, progress, n)
+
+
+def train_setup(cfg: Config, base: Params, names: Sequence[str], lr: float = 0.05,
+                plants: Optional[Params] = None, flavour: str = "mean",
+                weights: Optional[Weights] = None, mode: str = "reverse"):
+    """What tune's loop runs: (train step, starting gains, its data, training rollouts per step)."""
     names = tuple(names)
     check_start(base, names)
     check_run(cfg, base)
@@ -504,7 +533,7 @@ def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: 
     mesh = _batch_mesh(n) if batched else None
     if mesh is not None:
         step = _replicated_step(step, mesh)
-    return optimise(step, theta0, data, steps, lr, progress, n)
+    return step, theta0, data, n
 
 
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
@@ -645,6 +674,250 @@ class _FirstFree:
         self.result = self._job()
 
 
+# --- the gradient check and CMA-ES (issue 29) ---
+
+#: the tuning methods of tune_and_evaluate: 'auto' is the gradient where the gradient check finds
+#: it informative, CMA-ES otherwise
+METHODS = ("auto", "gradient", "cmaes")
+CHECK_DIRECTIONS = 3    # random unit directions of the gradient check
+#: a direction agrees when rel_error = |observed - predicted| / max(|observed|, |predicted|) is
+#: below this: the same sign and magnitudes within a factor 2 (0.5 < observed / predicted < 2)
+CHECK_TOL = 0.5
+#: the gradient is informative when it is finite and at least this many directions agree (a majority)
+CHECK_AGREE = 2
+BOX = math.exp(3.0)     # CMA-ES searches log(gain) within log(start) +- log(BOX): a factor e^3 each way
+#: CMA-ES's initial step size (std of log gain) as a fraction of the box's half-width log(box):
+#: 1/3, so the box is 3 sigma each way (at the default box, sigma 1: gains a factor e apart)
+CMA_SIGMA = 1.0 / 3.0
+POPULATION = 16         # CMA-ES candidates per generation by default
+
+
+def population_objective(cfg: Config, names: Sequence[str], batched: bool, flavour: str = "mean",
+                         weights: Optional[Weights] = None) -> Callable:
+    """(thetas (N, P) natural units, plants) -> (J (N,), left out (N,) int): the tuning loss of
+    objective_fn for N candidate gain sets at once, as ONE vmap of N x B rollouts (B: the plants
+    of a robust batch, 1 for the nominal plant), reduced per candidate by ``flavour``. The N x B
+    rows are spread over the devices when they divide evenly (the rows of a batch are computed
+    lane by lane, so a candidate's J does not depend on the split). Forward rollouts only: cfg's
+    checkpoints are dropped (they do not change the values)."""
+    names = tuple(names)
+    one = _rollout_objective(dataclasses.replace(cfg, remat_every=0), weights)
+
+    def f(thetas, plants):
+        N = thetas.shape[0]
+        B = int(plants.dm.shape[0]) if batched else 1
+        tb = jnp.repeat(thetas, B, axis=0) if B > 1 else thetas  # row i B + j: candidate i, plant j
+        mesh = _batch_mesh(N * B)
+        row = None
+        if mesh is not None:
+            from jax.sharding import NamedSharding, PartitionSpec
+            row = NamedSharding(mesh, PartitionSpec("batch"))
+            tb = jax.lax.with_sharding_constraint(tb, NamedSharding(mesh, PartitionSpec("batch", None)))
+        if batched:
+            pb = Params(*(jnp.tile(v, N) if fld in SAMPLED else v for fld, v in zip(PARAM_NAMES, plants)))
+            if row is not None:
+                pb = Params(*(jax.lax.with_sharding_constraint(v, row) if fld in SAMPLED else v
+                              for fld, v in zip(PARAM_NAMES, pb)))
+            J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes()))(tb, pb)
+        else:
+            J, keep = jax.vmap(lambda th: one(with_gains(plants, names, th)))(tb)
+        J, keep = J.reshape(N, B), keep.reshape(N, B)
+        loss = jax.vmap(lambda j, k: reduce_batch(j, flavour, k))(J, keep)
+        return loss, jnp.sum((~keep).astype(jnp.int32), axis=1)
+
+    return f
+
+
+@functools.lru_cache(maxsize=16)
+def _population_program(cfg: Config, names: tuple, batched: bool, flavour: str, weights: Optional[Weights]):
+    return xla.jit(population_objective(cfg, names, batched, flavour, weights))
+
+
+class GradientCheck(NamedTuple):
+    """Does the gradient predict how J changes over a step of the size tuning takes?"""
+    informative: bool
+    reason: str             # one line: why (not)
+    step: float             # s: the length of the step in log-gain space
+    directions: np.ndarray  # (K, P) unit directions d in log-gain space
+    predicted: np.ndarray   # (K,) s dJ/du . d
+    observed: np.ndarray    # (K,) J(u + s d) - J(u), the same batched program for both
+    rel_error: np.ndarray   # (K,) |observed - predicted| / max(|observed|, |predicted|)
+    objective: float        # J(u) of that program
+    left_out: int           # the start's training rollouts left out there
+    rollouts: int           # rollouts it took (K + 1 candidates x the plants)
+
+    def as_dict(self) -> dict:
+        agree = self.rel_error < CHECK_TOL
+        return {"informative": bool(self.informative), "reason": self.reason, "step": self.step,
+                "directions": self.directions, "predicted": self.predicted, "observed": self.observed,
+                "rel_error": self.rel_error, "agree": agree, "n_agree": int(np.sum(agree)),
+                "threshold": {"rel_error_below": CHECK_TOL, "directions_agreeing_at_least": CHECK_AGREE,
+                              "measure": "rel_error = |observed - predicted| / max(|observed|, |predicted|): "
+                                         "observed = J(u + s d) - J(u), predicted = s dJ/du . d, u = log(gains), "
+                                         "d a random unit direction; below 0.5 means the same sign and a ratio "
+                                         "within a factor 2"},
+                "objective": self.objective, "left_out": self.left_out, "rollouts": self.rollouts}
+
+
+def check_step(lr: float, n_gains: int) -> float:
+    """The step length the gradient check measures over: adam's first step, lr on every log gain
+    (|u_1 - u_0| = lr sqrt(P) whatever the gradient's size)."""
+    return float(lr) * math.sqrt(n_gains)
+
+
+def gradient_check(pop_fn: Callable, u0, grad_u, data, step: float, key, n_plants: int = 1,
+                   n_dirs: int = CHECK_DIRECTIONS) -> GradientCheck:
+    """Compare the directional derivative s g.d with the secant J(u0 + s d) - J(u0) along n_dirs
+    random unit directions d (drawn from ``key``); J(u0) and the n_dirs secant ends are ONE call of
+    ``pop_fn`` (population_objective's program). Informative: g finite and at least CHECK_AGREE
+    directions with rel_error below CHECK_TOL."""
+    u0 = jnp.asarray(u0)
+    g = np.asarray(grad_u, float)
+    d = jax.random.normal(key, (n_dirs, u0.shape[0]), u0.dtype)
+    d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    us = jnp.concatenate([u0[None], u0[None] + step * d])
+    J, left = pop_fn(jnp.exp(us), data)
+    J, left = _gather(J).astype(float), _gather(left)
+    d = np.asarray(d, float)
+    with np.errstate(all="ignore"):
+        pred = step * (d @ g)
+        obs = J[1:] - J[0]
+        err = np.abs(obs - pred) / np.maximum(np.maximum(np.abs(obs), np.abs(pred)), 1e-300)
+    err = np.where(np.isfinite(err), err, np.inf)
+    n_ok = int(np.sum(err < CHECK_TOL))
+    if not np.all(np.isfinite(g)):
+        ok, why = False, "the gradient at the start is not finite"
+    elif not np.isfinite(J[0]):
+        ok, why = False, "J at the start is not finite"
+    else:
+        ok = n_ok >= CHECK_AGREE
+        ratio = np.nanmax(np.abs(pred) / np.maximum(np.abs(obs), 1e-300)) if n_ok < n_dirs else None
+        why = (f"the gradient predicts the change of J over a step of {step:.3g} in log(gains) along "
+               f"{n_ok} of {n_dirs} random directions (relative error < {CHECK_TOL:g}"
+               + (f"; predicted/observed up to {ratio:.3g}" if ratio is not None else "") + ")")
+    return GradientCheck(bool(ok), why, float(step), d, pred, obs, err, float(J[0]), int(left[0]),
+                         (n_dirs + 1) * n_plants)
+
+
+def choose_method(method: str, check: GradientCheck) -> tuple:
+    """(method, reason): 'gradient' or 'cmaes'; auto: the gradient where the check found it informative."""
+    if method == "gradient":
+        return "gradient", "--method gradient" + ("" if check.informative else " (the gradient check failed: " + check.reason + ")")
+    if method == "cmaes":
+        return "cmaes", "--method cmaes"
+    if check.informative:
+        return "gradient", "auto: " + check.reason
+    if not math.isfinite(check.objective):  # a broken start: the gradient's loop says why and stops
+        return "gradient", "auto: " + check.reason + " (nothing to tune from)"
+    return "cmaes", "auto: " + check.reason + "; CMA-ES instead"
+
+
+def _cma_es(population: int, n: int, sigma: float):
+    """evosax's CMA-ES (0.3 API: CMA_ES(population_size, solution); init(key, mean, params);
+    ask(key, state, params); tell(key, population, fitness, state, params)) and its params."""
+    from evosax.algorithms import CMA_ES
+    es = CMA_ES(population_size=population, solution=jnp.zeros(n, jnp.result_type(float)))
+    return es, es.default_params.replace(std_init=jnp.asarray(sigma, jnp.result_type(float)))
+
+
+@functools.lru_cache(maxsize=8)
+def _cma_program(cfg: Config, names: tuple, batched: bool, flavour: str, weights: Optional[Weights],
+                 population: int, half: float):
+    """(init(key), generation(state, key, u0, data, scale)) of CMA-ES in z = log(gains) - log(start):
+    one generation (ask, the whole population's rollouts, tell) is one jitted program. Candidates
+    outside the box |z| <= half are evaluated at their clip onto the box and penalised by
+    scale |z - clip(z)|^2 (the ranking CMA-ES sees; J itself is the clipped point's)."""
+    es, params = _cma_es(population, len(names), CMA_SIGMA * half)
+    pop = population_objective(cfg, names, batched, flavour, weights)
+
+    def init(key):
+        # strongly typed, as generation returns it (else its second call compiles again)
+        state = es.init(key, jnp.zeros(len(names), jnp.result_type(float)), params)
+        return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), state)
+
+    def generation(state, key, u0, data, scale):
+        k_ask, k_tell = jax.random.split(key)
+        # CMA-ES itself runs whole on every device, as on one (no sums split over devices: the
+        # same bits); only the rollouts are spread over them (population_objective)
+        mesh = _batch_mesh(population * (int(data.dm.shape[0]) if batched else 1))
+        whole = lambda x: x  # noqa: E731
+        if mesh is not None:
+            from jax.sharding import NamedSharding, PartitionSpec
+            rep = NamedSharding(mesh, PartitionSpec())
+            whole = lambda x: jax.tree.map(lambda v: jax.lax.with_sharding_constraint(v, rep), x)  # noqa: E731
+        z, state = whole(es.ask(k_ask, state, params))
+        zc = jnp.clip(z, -half, half)
+        J, left = whole(pop(jnp.exp(u0 + zc), data))
+        fit = J + scale * jnp.sum((z - zc) ** 2, axis=1)  # NaN (every rollout left out): ranked last
+        state, _ = es.tell(k_tell, z, fit, state, params)
+        return whole(state), zc, J, left
+
+    return xla.jit(init), xla.jit(generation)
+
+
+def cmaes(cfg: Config, base: Params, names: Sequence[str], generations: int, population: int = POPULATION,
+          box: float = BOX, plants: Optional[Params] = None, flavour: str = "mean",
+          weights: Optional[Weights] = None, seed: int = 0, start: Optional[tuple] = None,
+          progress=None) -> TuneResult:
+    """Tune the gains ``names`` by CMA-ES (evosax) in log space within a factor ``box`` of the start.
+
+    The mean starts at the start's gains, the step size at CMA_SIGMA log(box). Every generation is
+    one jitted program: the population x plants rollouts in one vmap (population_objective). The
+    result is the best candidate over all generations (fewest rollouts left out, then lowest loss),
+    or the start when none beats it. History: row 0 the start, then one row per generation with
+    the best J so far and its gains (grad_norm: the start's ||dJ/du||, NaN after; diverged: the
+    generation's rollouts left out; skipped: every one of them was).
+
+    start: (J, left out, dJ/du) at the start when the caller has them (the gradient check), else
+    J from the same program and no gradient. seed: PRNGKey(seed) folded with 3 drives CMA-ES.
+    """
+    names = tuple(names)
+    check_start(base, names)
+    check_run(cfg, base)
+    cfg = with_hardware(cfg, base)
+    batched = plants is not None
+    n_pl = int(plants.dm.shape[0]) if batched else 1
+    data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
+    theta0, u0, _ = start_state([float(getattr(base, n)) for n in names], 0.05)
+    if start is None:
+        J, left = _population_program(cfg, names, batched, flavour, weights)(jnp.exp(u0)[None], data)
+        start = (float(_gather(J)[0]), int(_gather(left)[0]), np.full(len(names), np.nan))
+    J0, left0, g0 = start
+    half = math.log(box)
+    init, generation = _cma_program(cfg, names, batched, flavour, weights, int(population), half)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
+    state = init(jax.random.fold_in(key, 0))
+    mesh = _batch_mesh(int(population) * n_pl)
+    if mesh is not None:  # as the generations return it (replicated): one compiled program for them all
+        from jax.sharding import NamedSharding, PartitionSpec
+        state = jax.device_put(state, NamedSharding(mesh, PartitionSpec()))
+    scale = jnp.asarray(abs(J0) + 1.0 if math.isfinite(J0) else 1.0, u0.dtype)
+    with np.errstate(over="ignore", invalid="ignore"):
+        g0n = float(np.linalg.norm(np.asarray(g0, float)))
+    t0 = time.perf_counter()
+    best_theta, best_key, best_gen = theta0, ((left0, J0) if math.isfinite(J0) else (math.inf, math.inf)), 0
+    rows = [(0, J0, theta0, g0n, False, left0, 0.0, "")]
+    if progress:
+        progress(0, J0)
+    u0_np = np.asarray(u0)
+    for k in range(1, generations + 1):
+        state, zc, J, left = generation(state, jax.random.fold_in(key, k), u0, data, scale)
+        zc, J, left = np.asarray(_gather(zc)), np.asarray(_gather(J), float), np.asarray(_gather(left))
+        ok = np.isfinite(J)
+        if np.any(ok):
+            i = min(np.flatnonzero(ok), key=lambda j: (int(left[j]), float(J[j])))
+            if (int(left[i]), float(J[i])) < best_key:
+                best_key, best_gen = (int(left[i]), float(J[i])), k
+                best_theta = np.exp(u0_np + zc[i])
+        skipped = not np.any(ok)
+        rows.append((k, best_key[1], best_theta, math.nan, skipped, int(np.sum(left)),
+                     time.perf_counter() - t0, "diverged" if skipped else ""))
+        if progress:
+            progress(k, best_key[1])
+    hist = History(*(np.asarray(c) for c in zip(*rows)))
+    return TuneResult(np.asarray(best_theta), best_gen, np.asarray(g0), hist, "")
+
+
 # --- settings and the whole job ---
 
 def tuned_names(names: Optional[Sequence[str]], controller: str) -> tuple:
@@ -675,7 +948,8 @@ def tuned_names(names: Optional[Sequence[str]], controller: str) -> tuple:
     return tuple(names)
 
 
-def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str, mode: str) -> None:
+def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str, mode: str,
+                   method: str = "auto", population: Optional[int] = None, box: float = BOX) -> None:
     """Raise SettingError for a tuning setting out of range (see tune_and_evaluate)."""
     if steps < 0:
         raise SettingError("{steps} must be >= 0, got {v}", v=steps)
@@ -689,6 +963,12 @@ def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str,
         raise SettingError("{flavour} {v} needs {n_plants} (a batch of plants)", v=flavour)
     if mode not in ("auto",) + GRAD_MODES:
         raise SettingError("{mode} must be auto, reverse or forward, got {v!r}", v=mode)
+    if method not in METHODS:
+        raise SettingError("{method} must be auto, gradient or cmaes, got {v!r}", v=method)
+    if population is not None and (isinstance(population, bool) or not isinstance(population, int) or population < 2):
+        raise SettingError("{population} must be an integer >= 2 (CMA-ES ranks its candidates), got {v!r}", v=population)
+    if not (isinstance(box, (int, float)) and not isinstance(box, bool) and math.isfinite(box) and box > 1):
+        raise SettingError("{box} must be a factor > 1 (the gains stay within start / F .. start x F), got {v!r}", v=box)
 
 
 def grad_mode(choice: str, n_plants: Optional[int]) -> str:
@@ -715,26 +995,40 @@ class TuneReport(NamedTuple):
     mode: str                   # the gradient mode used
     n_plants: Optional[int]     # training plants (None: the nominal plant)
     dist: PlantDistribution
+    method: str = "gradient"    # the method that ran: 'gradient' or 'cmaes'
+    method_reason: str = ""     # why (choose_method)
+    gradient_check: Optional[GradientCheck] = None
+    rollouts: int = 0           # the tuning's rollout budget (gradient: evaluations x plants; CMA-ES:
+                                # population x plants x generations), the gradient check apart
+    population: Optional[int] = None  # CMA-ES candidates per generation (None: the gradient ran)
+    box: float = BOX
 
 
 def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] = None, steps: int = 100,
                       lr: float = 0.05, n_plants: Optional[int] = None, flavour: str = "mean",
                       mode: str = "auto", seed: int = 0, dist: PlantDistribution = PlantDistribution(),
-                      progress: Optional[Callable[[int, float], None]] = None) -> TuneReport:
+                      progress: Optional[Callable[[int, float], None]] = None, method: str = "auto",
+                      population: Optional[int] = None, box: float = BOX) -> TuneReport:
     """The whole tuning job of ``ukjax tune``: sample plants, evaluate, tune, evaluate, check.
 
     Args:
       cfg: Config; base: the starting Params (nominal plant); names: gains to tune (None:
         DEFAULT_TUNED of the controller); steps, lr: see tune; n_plants: None (tune on the
         nominal plant) or the size of the robust training batch; flavour: its reduction;
-      mode: 'auto' (see grad_mode), 'reverse' or 'forward'; seed: PRNG seed of the plants;
-      dist: the plant distribution; progress: optional callback(step, loss).
+      mode: 'auto' (see grad_mode), 'reverse' or 'forward'; seed: PRNG seed of the plants (and
+        of the gradient check's directions and CMA-ES); dist: the plant distribution; progress:
+        optional callback(step, loss).
+      method: 'gradient', 'cmaes' or 'auto' (the gradient where gradient_check finds it
+        informative, else CMA-ES; the check runs whatever the method); population: CMA-ES
+        candidates per generation (None: POPULATION); box: CMA-ES's search box, a factor > 1 each
+        way around the start. With CMA-ES, steps counts generations.
     Returns:
       TuneReport.
     Raises:
       SettingError (a setting out of range), ValueError (gains not > 0, t_s >= T).
     """
-    check_settings(steps, lr, n_plants, flavour, mode)
+    check_settings(steps, lr, n_plants, flavour, mode, method, population, box)
+    population = POPULATION if population is None else int(population)
     names = tuned_names(names, cfg.controller)
     check_run(cfg, base)
     cfg = with_hardware(cfg, base)
@@ -756,11 +1050,29 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
         return held_out, ev, grad_base
 
     def main():
-        res = tune(cfg, base, names, steps, lr, plants, flavour, progress=progress, mode=mode)
+        step, theta0, data, n = train_setup(cfg, base, names, lr, plants, flavour, mode=mode)
+        th0, u0, state0 = start_state(theta0, lr)
+        first = step(u0, state0, data)  # the gradient at the start: the check's, and the loop's first step
+        if jax.process_count() > 1:  # across processes the gradient alone (its loss is reduced inside the jit)
+            if method == "cmaes":
+                raise ValueError("CMA-ES runs in one process, not across several")
+            check, chosen, reason = None, "gradient", "several processes: the gradient (no gradient check)"
+        else:
+            pop = _population_program(cfg, names, plants is not None, flavour, None)
+            check = gradient_check(pop, u0, first[3], data, check_step(lr, len(names)),
+                                   jax.random.fold_in(key, 2), n)
+            chosen, reason = choose_method(method, check)
+        if chosen == "gradient":
+            res = optimise(step, theta0, data, steps, lr, progress, n, first=first)
+            budget = len(res.history.step) * n
+        else:
+            res = cmaes(cfg, base, names, steps, population, box, plants, flavour, seed=seed,
+                        start=(check.objective, check.left_out, np.asarray(first[3])), progress=progress)
+            budget = population * n * steps
         half_before.take()
-        return res
+        return res, chosen, reason, check, budget
 
-    (held_out, before, grad_base), res = _alongside(start, main)
+    (held_out, before, grad_base), (res, chosen, reason, check, budget) = _alongside(start, main)
     dt_before = _dt_row_from(before.nominal["objective"], half_before.result)
     if res.best_step == 0:
         p_after = base  # exactly the starting point (no exp(log(x)) round trip)
@@ -773,5 +1085,6 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     dt = {"before": dt_before,
           "after": dt_before if p_after is base else _dt_row(cfg, p_after, after.nominal["objective"])}
     return TuneReport(names, base, p_after, res, before, after, np.asarray(grad), dt,
-                      mode, n_plants, dist)
+                      mode, n_plants, dist, chosen, reason, check, budget,
+                      population if chosen == "cmaes" else None, box)
 

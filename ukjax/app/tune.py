@@ -24,7 +24,8 @@ from .report import hardware_dict
 CMD = "tune"
 #: the flag of each tune_and_evaluate argument, for core messages (SettingError)
 FLAGS = {"steps": "--steps", "lr": "--lr", "n_plants": "--robust", "flavour": "--worst",
-         "mode": "--grad", "names": "--params"}
+         "mode": "--grad", "names": "--params", "method": "--method", "population": "--population",
+         "box": "--box"}
 
 
 def parse_params(spec: Optional[str]) -> Optional[tuple]:
@@ -65,9 +66,12 @@ def history_csv(hist: core.History, names: Sequence[str]) -> str:
 
 
 def summary_dict(rep: core.TuneReport) -> dict:
-    """summary.json: before/after metrics, the gradient at the start, the objective, and the
-    training rollouts left out of the loss per step (diverged)."""
+    """summary.json: before/after metrics, the gradient at the start, the objective, the
+    training rollouts left out of the loss per step (diverged), the gradient check
+    (gradient_informative and its measurements), the method that ran and why, and the tuning's
+    rollout budget."""
     h = rep.result.history
+    check = rep.gradient_check
     return {
         "before": {"nominal": rep.before.nominal, "held_out": rep.before.held_out},
         "after": {"nominal": rep.after.nominal, "held_out": rep.after.held_out},
@@ -79,6 +83,11 @@ def summary_dict(rep: core.TuneReport) -> dict:
         "flags": {when: {f: {"nominal": bool(ev.nominal[f]), "held_out_fraction": float(ev.held_out[f])}
                          for f in ("lost", "chattering")}
                   for when, ev in (("before", rep.before), ("after", rep.after))},
+        "gradient_informative": None if check is None else bool(check.informative),
+        "gradient_check": None if check is None else check.as_dict(),
+        "method": rep.method,
+        "method_reason": rep.method_reason,
+        "rollouts": int(rep.rollouts),
     }
 
 
@@ -92,8 +101,12 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
            "robust": rep.n_plants, "worst": worst if rep.n_plants else None, "seed": seed,
            "gradient_mode": rep.mode, "best_step": res.best_step, "stop_reason": res.stop_reason,
            "skipped_steps": int(np.sum(res.history.skipped)),
-           "optimizer": f"optax.apply_if_finite(chain(clip_by_global_norm({core.CLIP_NORM}), adam(lr)), "
-                        f"max_consecutive_errors={core.MAX_BAD_STEPS}) on log(gains)",
+           "method": rep.method, "population": rep.population, "box": rep.box,
+           "optimizer": (f"optax.apply_if_finite(chain(clip_by_global_norm({core.CLIP_NORM}), adam(lr)), "
+                         f"max_consecutive_errors={core.MAX_BAD_STEPS}) on log(gains)" if rep.method == "gradient" else
+                         f"evosax CMA_ES(population_size={rep.population}) on log(gains) - log(start) within "
+                         f"+-log(box) = +-{math.log(rep.box):.4g} (outside: J at the clipped point + "
+                         f"(|J_start| + 1) |z - clip(z)|^2), initial std {core.CMA_SIGMA:.4g} log(box)"),
            "remat_every": core._remat_cfg(cfg, rep.mode, rep.n_plants or 1).remat_every,  # as tune ran it
            "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
@@ -131,6 +144,7 @@ class _Bar:
 
 def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
         params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
+        method="auto", population=None, box=None,
         control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False,
         no_progress=False, devices=None, distributed=False, coordinator=None, num_processes=None,
         process_id=None, init_timeout=None):
@@ -160,8 +174,10 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         writer = dist.process_index() == 0
         err = folder = job = None
         try:
+            box = core.BOX if box is None else box
             job = _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad,
-                          seed, control_period, delay, saturation, anti_windup, devices, distributed, writer)
+                          seed, control_period, delay, saturation, anti_windup, devices, distributed, writer,
+                          method, population, box)
             if writer:
                 folder = stack.enter_context(files.locked_output(out, CMD, job["fp"], overwrite=overwrite))
         except (ValueError, OSError) as e:
@@ -180,7 +196,8 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
                 raise dist.Terminated("nothing written")
 
         try:
-            rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=progress)
+            rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=progress,
+                                         method=method, population=population, box=box)
         except (ValueError, RuntimeError) as e:
             if not distributed or isinstance(e, dist.PeerLost):
                 raise
@@ -189,6 +206,11 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         finally:
             bar.close()
         res = rep.result
+        check = rep.gradient_check  # a start with no finite J: the line below says so, alone
+        if writer and check is not None and not check.informative and math.isfinite(check.objective):
+            messages.warn(CMD, f"the gradient is not informative here: {rep.gradient_check.reason}; "
+                               + ("tuned with CMA-ES" if rep.method == "cmaes" else "following it anyway (--method gradient)")
+                               + " (summary.json: gradient_check)")
         finite_steps = int(np.sum(~np.asarray(res.history.skipped, bool)[1:]))
         tried = len(res.history.step) > 1  # --steps 0 only evaluates the start: that is not a failure
         if res.best_step == 0 and (res.stop_reason or (tried and not finite_steps)):  # nothing usable came out
@@ -210,12 +232,13 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
 
 def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad, seed,
-            control_period, delay, saturation, anti_windup, devices, distributed, writer) -> dict:
+            control_period, delay, saturation, anti_windup, devices, distributed, writer,
+            method="auto", population=None, box=core.BOX) -> dict:
     """Every check of the flags before anything is written (ValueError / OSError, one line); the
     folder's checks and the memory budget on the writing process only."""
     import jax
     try:
-        core.check_settings(steps, lr, robust, worst, grad)
+        core.check_settings(steps, lr, robust, worst, grad, method, population, box)
     except core.SettingError as err:
         raise _flagged(err) from None
     warnings = []  # printed once every check has passed
@@ -233,6 +256,8 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     if devices is not None and not (1 <= devices <= len(local) and (devices == len(local) or local[0].platform == "cpu")):
         raise ValueError(f"--devices must be between 1 and {len(local)} (the devices of this process), got {devices}")
     n_dev = jax.device_count()
+    if distributed and method == "cmaes":
+        raise ValueError("--distributed runs the gradient only: CMA-ES (and the gradient check) run in one process")
     if distributed and robust is None:
         raise ValueError("--distributed needs --robust N: the nominal plant alone is one rollout, nothing to split")
     if distributed and robust % n_dev:
@@ -251,7 +276,8 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
                      hint="fewer --robust plants or a shorter --T")
     budget.check_steps(cfg.n_steps, "tune")
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
-                       "robust": robust, "worst": worst, "grad": grad, "seed": seed})
+                       "robust": robust, "worst": worst, "grad": grad, "seed": seed,
+                       "method": method, "population": population, "box": box})
     split = robust is not None and n_dev > 1 and robust % n_dev == 0
     processes = {"processes": jax.process_count(), "devices": n_dev,
                  "plants_per_process": ([robust * jax.local_device_count() // n_dev] * jax.process_count()
@@ -292,7 +318,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
     peak = run_info["U_peak"]["after"]
     print(f"objective nominal {b['nominal']['objective']:.5g} -> {a['nominal']['objective']:.5g}, "
           f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
-          f"(best step {res.best_step} of {run_info['steps_run']}"
+          f"({rep.method}: best {'generation' if rep.method == 'cmaes' else 'step'} {res.best_step} of "
+          f"{run_info['steps_run']}"
           + (f"; peak wheel voltage {peak:.4g} V" if peak is not None else "")
           + ("; no step improved on the start: gains.json holds the starting gains"
              if res.best_step == 0 and len(res.history.step) > 1 else "")
