@@ -49,6 +49,8 @@ def _run(argv, capsys):
     (["--method", "foo"], "--method must be auto, gradient or cmaes, got 'foo'"),
     (["--box", "0.5"], "--box must be a factor > 1"),
     (["--box", "nan"], "--box must be a factor > 1"),
+    (["--noise-seeds", "0"], "--noise-seeds must be an integer >= 1, got 0"),
+    (["--noise-seeds", "2"], "--noise-seeds 2 needs measurement noise"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, extra, msg):
     out = tmp_path / "run"

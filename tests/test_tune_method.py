@@ -128,3 +128,40 @@ def test_auto_runs_cmaes_where_the_gradient_lies(tmp_path, capsys):
     p = default_params("circle", t_s=1.0, U_max=24.0)._replace(**{n: gains[n] for n in NAMES})
     ref = simulate(Config(T=2.0, **HW, voltage_limit=True), p).metrics["objective"]
     assert ref == pytest.approx(s["after"]["nominal"]["objective"], rel=1e-6)
+
+
+def test_noise_seeds_batch_is_plants_times_seeds_and_its_loss_the_mean_of_simulate():
+    """--noise-seeds: the training batch is every plant x N seeds (plant-major, the same seeds
+    for each plant), and its loss is the mean of simulate's J over the seeds."""
+    base = default_params("circle", t_s=0.5, noise_q=1e-4, noise_v=1e-3)
+    key = jax.random.PRNGKey(5)
+    b = tune.with_noise_seeds(key, base, 3)
+    assert b.noise_seed.shape == (3,) and len(set(np.asarray(b.noise_seed).tolist())) == 3
+    assert np.all(np.asarray(b.dm) == base.dm) and np.all(np.asarray(b.x0) == base.x0)
+    plants = tune.sample_plants(key, base, 2)
+    bp = tune.with_noise_seeds(key, base, 3, plants)
+    np.testing.assert_array_equal(bp.noise_seed, np.tile(b.noise_seed, 2))
+    np.testing.assert_array_equal(bp.dm, np.repeat(plants.dm, 3))
+    cfg = tune.with_hardware(Config(T=1.0, control_period=0.002), base)
+    theta = np.asarray([[getattr(base, n) for n in NAMES]])
+    J, left = tune._population_program(cfg, NAMES, True, "mean", None)(theta, tune._as_arrays(b))
+    ref = [simulate(Config(T=1.0, control_period=0.002), base._replace(noise_seed=float(s))).metrics["objective"]
+           for s in np.asarray(b.noise_seed)]
+    assert int(left[0]) == 0 and len(set(ref)) == 3  # the seeds do change J
+    assert float(J[0]) == pytest.approx(np.mean(ref), rel=1e-9)
+    with pytest.raises(tune.SettingError, match="needs measurement noise"):
+        tune.check_noise_seeds(2, default_params("circle"))
+    tune.check_noise_seeds(1, default_params("circle"))  # one seed: the plant's own noise, allowed
+
+
+def test_cli_noise_seeds_budget_and_outputs(tmp_path, capsys):
+    """`tune --noise-seeds 2 --method cmaes --population 2 --steps 1`: rollouts = population x
+    seeds x generations, recorded in summary.json and run.json."""
+    out = str(tmp_path / "noise")
+    rc = cli.main(["tune", "--T", "1", "--set", "t_s=0.5", "--set", "noise_q=1e-4", "--control-period", "0.002",
+                   "--noise-seeds", "2", "--method", "cmaes", "--population", "2", "--steps", "1", "--out", out])
+    _, err = capsys.readouterr()
+    assert rc == 0, err
+    s, run = _load(out, "summary.json"), _load(out, "run.json")
+    assert s["method"] == "cmaes" and s["method_reason"] == "--method cmaes" and s["rollouts"] == 2 * 2 * 1
+    assert s["diverged"]["plants"] == 2 and run["noise_seeds"] == 2 and s["gradient_check"]["rollouts"] == 4 * 2

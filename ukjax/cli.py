@@ -243,6 +243,8 @@ def build_parser():
                    help="CMA-ES searches each gain within start/F .. start*F (default e^3 = 20.1; > 1); "
                    "its initial step size is log(F)/3 in log(gain)")
     p.add_argument("--robust", type=int, default=None, metavar="N", help="average the objective over N sampled plants")
+    p.add_argument("--noise-seeds", type=int, default=None, metavar="N",
+                   help="with measurement noise: tune the mean objective over N noise seeds (x the --robust plants)")
     p.add_argument("--worst", default="mean", metavar=_braces(WORST), type=_choice("--worst", WORST),
                    help="robust flavour: mean, cvar (mean of the worst 20%%) or max, over the --robust plants")
     p.add_argument("--grad", default="auto", metavar=_braces(GRADS),

@@ -85,7 +85,7 @@ class SettingError(ValueError):
     so that a caller can render them under its own names (the command line: its flags)."""
 
     #: the arguments of tune_and_evaluate that messages may name
-    ARGS = ("steps", "lr", "n_plants", "flavour", "mode", "names", "method", "population", "box")
+    ARGS = ("steps", "lr", "n_plants", "flavour", "mode", "names", "method", "population", "box", "noise_seeds")
 
     def __init__(self, template: str, **values):
         self.template, self.values = template, values
@@ -135,6 +135,35 @@ def _draw_plants(key, fold: Optional[int], centre: dict, n: int, dist: PlantDist
     # 2^24, exact in float32 too; used only when noise is on
     vals["noise_seed"] = jax.random.randint(jax.random.fold_in(key, 7), (n,), 0, 2 ** 24).astype(dtype)
     return vals
+
+
+def with_noise_seeds(key, base: Params, n_seeds: int, plants: Optional[Params] = None) -> Params:
+    """A training batch of every plant (``plants``, or the nominal plant ``base``) x ``n_seeds``
+    measurement-noise seeds: plant-major rows (plant i, seed j at row i n_seeds + j), the seeds
+    integers below 2^24 drawn from ``key`` (the same seeds for every plant)."""
+    if n_seeds < 1:
+        raise ValueError(f"the number of noise seeds must be >= 1, got {n_seeds}")
+    dtype = jnp.result_type(float)
+    seeds = jax.random.randint(key, (n_seeds,), 0, 2 ** 24).astype(dtype)
+    if plants is None:
+        rows = {f: jnp.full((n_seeds,), getattr(base, f), dtype) for f in SAMPLED}
+    else:
+        rows = {f: jnp.repeat(jnp.asarray(getattr(plants, f), dtype), n_seeds) for f in SAMPLED}
+        seeds = jnp.tile(seeds, int(plants.dm.shape[0]))
+    rows["noise_seed"] = seeds
+    return (base if plants is None else plants)._replace(**rows)
+
+
+def check_noise_seeds(noise_seeds: Optional[int], base: Params) -> None:
+    """Raise SettingError when ``noise_seeds`` is given but below 1, or above 1 without
+    measurement noise (every seed would give the same rollout)."""
+    if noise_seeds is None:
+        return
+    if isinstance(noise_seeds, bool) or not isinstance(noise_seeds, int) or noise_seeds < 1:
+        raise SettingError("{noise_seeds} must be an integer >= 1, got {v!r}", v=noise_seeds)
+    if noise_seeds > 1 and not (float(base.noise_q) > 0 or float(base.noise_v) > 0):
+        raise SettingError("{noise_seeds} {v} needs measurement noise (noise_q or noise_v > 0, with sampled control): "
+                           "without it every seed gives the same rollout", v=noise_seeds)
 
 
 def check_distribution(base: Params, dist: PlantDistribution) -> None:
@@ -1002,13 +1031,15 @@ class TuneReport(NamedTuple):
                                 # population x plants x generations), the gradient check apart
     population: Optional[int] = None  # CMA-ES candidates per generation (None: the gradient ran)
     box: float = BOX
+    noise_seeds: Optional[int] = None  # measurement-noise seeds per training plant (None: the plant's own)
 
 
 def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] = None, steps: int = 100,
                       lr: float = 0.05, n_plants: Optional[int] = None, flavour: str = "mean",
                       mode: str = "auto", seed: int = 0, dist: PlantDistribution = PlantDistribution(),
                       progress: Optional[Callable[[int, float], None]] = None, method: str = "auto",
-                      population: Optional[int] = None, box: float = BOX) -> TuneReport:
+                      population: Optional[int] = None, box: float = BOX,
+                      noise_seeds: Optional[int] = None) -> TuneReport:
     """The whole tuning job of ``ukjax tune``: sample plants, evaluate, tune, evaluate, check.
 
     Args:
@@ -1022,6 +1053,9 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
         informative, else CMA-ES; the check runs whatever the method); population: CMA-ES
         candidates per generation (None: POPULATION); box: CMA-ES's search box, a factor > 1 each
         way around the start. With CMA-ES, steps counts generations.
+      noise_seeds: tune the mean (flavour) J over this many measurement-noise seeds per training
+        plant (the nominal plant, or each of the n_plants): a batch of plants x seeds, the seeds
+        from PRNGKey(seed) folded with 4 (the held-out plants draw their own, fold 1).
     Returns:
       TuneReport.
     Raises:
@@ -1034,9 +1068,12 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     cfg = with_hardware(cfg, base)
     check_start(base, names)
     check_distribution(base, dist)
+    check_noise_seeds(noise_seeds, base)
     mode = grad_mode(mode, n_plants)
     key = jax.random.PRNGKey(seed)
     plants = None if n_plants is None else sample_plants(key, base, n_plants, dist, fold=0)
+    if noise_seeds is not None:
+        plants = with_noise_seeds(jax.random.fold_in(key, 4), base, noise_seeds, plants)
 
     # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: on a
     # first run the tuning's (the evaluation compiles two programs), on later ones the evaluation's
@@ -1086,5 +1123,5 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
           "after": dt_before if p_after is base else _dt_row(cfg, p_after, after.nominal["objective"])}
     return TuneReport(names, base, p_after, res, before, after, np.asarray(grad), dt,
                       mode, n_plants, dist, chosen, reason, check, budget,
-                      population if chosen == "cmaes" else None, box)
+                      population if chosen == "cmaes" else None, box, noise_seeds)
 

@@ -25,7 +25,7 @@ CMD = "tune"
 #: the flag of each tune_and_evaluate argument, for core messages (SettingError)
 FLAGS = {"steps": "--steps", "lr": "--lr", "n_plants": "--robust", "flavour": "--worst",
          "mode": "--grad", "names": "--params", "method": "--method", "population": "--population",
-         "box": "--box"}
+         "box": "--box", "noise_seeds": "--noise-seeds"}
 
 
 def parse_params(spec: Optional[str]) -> Optional[tuple]:
@@ -77,7 +77,7 @@ def summary_dict(rep: core.TuneReport) -> dict:
         "after": {"nominal": rep.after.nominal, "held_out": rep.after.held_out},
         "gradient": {n: float(g) for n, g in zip(rep.names, rep.gradient)},
         "objective": describe(Weights()),
-        "diverged": {"plants": rep.n_plants or 1, "per_step": [int(d) for d in h.diverged],
+        "diverged": {"plants": _training_rollouts(rep), "per_step": [int(d) for d in h.diverged],
                      "steps_with_diverged": int(np.sum(np.asarray(h.diverged) > 0))},
         # the flags of the nominal run, and the fraction of held-out plants flagged
         "flags": {when: {f: {"nominal": bool(ev.nominal[f]), "held_out_fraction": float(ev.held_out[f])}
@@ -89,6 +89,11 @@ def summary_dict(rep: core.TuneReport) -> dict:
         "method_reason": rep.method_reason,
         "rollouts": int(rep.rollouts),
     }
+
+
+def _training_rollouts(rep: core.TuneReport) -> int:
+    """Rollouts per evaluation of the training loss: plants x noise seeds."""
+    return (rep.n_plants or 1) * (rep.noise_seeds or 1)
 
 
 def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float, worst: str, seed: int) -> dict:
@@ -107,7 +112,8 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
                          f"evosax CMA_ES(population_size={rep.population}) on log(gains) - log(start) within "
                          f"+-log(box) = +-{math.log(rep.box):.4g} (outside: J at the clipped point + "
                          f"(|J_start| + 1) |z - clip(z)|^2), initial std {core.CMA_SIGMA:.4g} log(box)"),
-           "remat_every": core._remat_cfg(cfg, rep.mode, rep.n_plants or 1).remat_every,  # as tune ran it
+           "remat_every": core._remat_cfg(cfg, rep.mode, _training_rollouts(rep)).remat_every,  # as tune ran it
+           "noise_seeds": rep.noise_seeds,
            "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
            "start": {n: v for n, v in zip(rep.names, theta0)},
@@ -144,7 +150,7 @@ class _Bar:
 
 def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0, dt=None, x32=False,
         params=None, steps=100, lr=0.05, robust=None, worst="mean", grad="auto", seed=0,
-        method="auto", population=None, box=None,
+        method="auto", population=None, box=None, noise_seeds=None,
         control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False,
         no_progress=False, devices=None, distributed=False, coordinator=None, num_processes=None,
         process_id=None, init_timeout=None):
@@ -177,7 +183,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
             box = core.BOX if box is None else box
             job = _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad,
                           seed, control_period, delay, saturation, anti_windup, devices, distributed, writer,
-                          method, population, box)
+                          method, population, box, noise_seeds)
             if writer:
                 folder = stack.enter_context(files.locked_output(out, CMD, job["fp"], overwrite=overwrite))
         except (ValueError, OSError) as e:
@@ -197,7 +203,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
         try:
             rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=progress,
-                                         method=method, population=population, box=box)
+                                         method=method, population=population, box=box, noise_seeds=noise_seeds)
         except (ValueError, RuntimeError) as e:
             if not distributed or isinstance(e, dist.PeerLost):
                 raise
@@ -233,7 +239,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
 def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad, seed,
             control_period, delay, saturation, anti_windup, devices, distributed, writer,
-            method="auto", population=None, box=core.BOX) -> dict:
+            method="auto", population=None, box=core.BOX, noise_seeds=None) -> dict:
     """Every check of the flags before anything is written (ValueError / OSError, one line); the
     folder's checks and the memory budget on the writing process only."""
     import jax
@@ -245,6 +251,7 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     ctrl, base = resolve_run(CMD, trajectory, controller, gains, set, warnings=warnings)
     try:
         names = core.tuned_names(parse_params(params), ctrl)
+        core.check_noise_seeds(noise_seeds, base)
     except core.SettingError as err:
         raise _flagged(err) from None
     hw = resolve_hardware(gains, control_period=control_period, delay=delay, saturation=saturation,
@@ -270,14 +277,15 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
         # a checkpointed reverse pass keeps a carry per step or chunk and training plant
         # (core.remat_bytes, with a margin of 4; forward mode keeps none), plus the record of the
         # nominal evaluation (as simulate)
-        kept = 0 if core.grad_mode(grad, robust) == "forward" else 4 * core.remat_bytes(cfg, robust or 1)
+        n_train = (robust or 1) * (noise_seeds or 1)
+        kept = 0 if core.grad_mode(grad, robust) == "forward" else 4 * core.remat_bytes(cfg, n_train)
         budget.check(f"tune --robust {robust}" if robust else "tune",
                      memory=kept + budget.simulate_bytes(cfg.n_steps, core.RECORD_EVERY),
                      hint="fewer --robust plants or a shorter --T")
     budget.check_steps(cfg.n_steps, "tune")
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "steps": steps, "lr": lr,
                        "robust": robust, "worst": worst, "grad": grad, "seed": seed,
-                       "method": method, "population": population, "box": box})
+                       "method": method, "population": population, "box": box, "noise_seeds": noise_seeds})
     split = robust is not None and n_dev > 1 and robust % n_dev == 0
     processes = {"processes": jax.process_count(), "devices": n_dev,
                  "plants_per_process": ([robust * jax.local_device_count() // n_dev] * jax.process_count()
@@ -304,7 +312,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
         run_info["processes"] = processes
     path = lambda name: os.path.join(stage, name)  # noqa: E731
     files.write_text(path("history.csv"), history_csv(res.history, names))
-    what = f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
+    what = (f"{ctrl} on the {cfg.trajectory_name}" + (f", {robust} plants ({worst})" if robust is not None else "")
+            + (f", {rep.noise_seeds} noise seeds" if rep.noise_seeds else ""))
     files.save_figure(plots.tune_loss_figure(res.history.step, res.history.objective, res.history.skipped,
                                              res.best_step, title=f"tuning {what}"), path("loss.png"), crop=False)
     # before and after, as `ukjax compare` draws and tabulates runs: compare.png, .csv, .md
