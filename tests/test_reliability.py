@@ -143,7 +143,68 @@ def test_a_folder_of_foreign_files_is_refused(tmp_path):
             pass
     with files.locked_output(str(out), "simulate", "fp", overwrite=True):
         pass
-    assert _visible(out) == ["data.csv"]
+    # without a run marker nothing is proven ukjax's: --overwrite writes over, deletes nothing
+    assert _visible(out) == ["data.csv", "metrics.json"]
+
+
+def test_nothing_is_deleted_before_the_ownership_check_or_by_a_pattern(tmp_path):
+    """Issue 35: a user's dot-files that look like temporary names, and a folder named like a
+    staging folder, survive a refused run; a folder holding only a dot-file is another's."""
+    out = tmp_path / "D"
+    out.mkdir()
+    for name in ("thesis.tex", ".notes.tmp.txt", ".results.csv.0123abcd.tmp.csv"):
+        (out / name).write_text("mine")
+    (out / ".ukjax-staging-mine").mkdir()
+    (out / ".ukjax-staging-0123abcd").mkdir()
+    with pytest.raises(ValueError, match="unrecorded run.*deletes nothing"):
+        with files.locked_output(str(out), "simulate", "fp"):
+            pass
+    kept = sorted(os.listdir(out))
+    for name in ("thesis.tex", ".notes.tmp.txt", ".results.csv.0123abcd.tmp.csv", ".ukjax-staging-mine",
+                 ".ukjax-staging-0123abcd"):
+        assert name in kept, name
+    only = tmp_path / "E"
+    only.mkdir()
+    (only / ".draft.tmpl").write_text("mine")
+    with pytest.raises(ValueError, match="not empty"):
+        with files.locked_output(str(only), "simulate", "fp"):
+            pass
+    assert (only / ".draft.tmpl").read_text() == "mine"
+
+
+def test_a_marker_listing_a_pattern_is_damaged_and_deletes_nothing(tmp_path):
+    out = tmp_path / "D"
+    with files.locked_output(str(out), "sweep", "fp") as folder:
+        folder.mark(["results.npz"], complete=True)
+    (out / "thesis.pdf").write_text("mine")
+    marker = json.loads((out / files.MARK_NAME).read_text())
+    marker["files"] = ["*"]
+    (out / files.MARK_NAME).write_text(json.dumps(marker))
+    for overwrite in (False, True):
+        with pytest.raises(ValueError, match="damaged run marker"):
+            with files.locked_output(str(out), "sweep", "other", overwrite=overwrite):
+                pass
+    assert (out / "thesis.pdf").read_text() == "mine"
+
+
+def test_leftovers_of_our_own_run_are_removed_and_only_those(tmp_path):
+    out = tmp_path / "D"
+    with files.locked_output(str(out), "simulate", "fp") as folder:
+        folder.mark([], complete=False)
+    (out / ".metrics.json.0123abcd.tmp").write_text("partial")   # ours: atomic_path's form
+    (out / ".ukjax-staging-89abcdef").mkdir()                    # ours: a staging folder
+    with files.locked_output(str(out), "simulate", "fp"):
+        pass
+    assert sorted(os.listdir(out)) == sorted([files.LOCK_NAME, files.MARK_NAME])
+
+
+def test_a_heatmap_name_with_a_glob_character_is_refused():
+    from ukjax import sweep as core
+    for bad in ("*", "a?b", "[ab]", "x y", ".hidden", "a/b"):
+        spec = {"sweep": {"T": 0.1}, "fixed": {"t_s": 0.05}, "grid": {"k_c": [1.0, 2.0], "k_a": [1.0, 2.0]},
+                "heatmap": [{"x": "k_c", "y": "k_a", "metric": "e_rms", "name": bad}]}
+        with pytest.raises(ValueError, match="name must be a plain file name"):
+            core.parse_spec(spec)
 
 
 # ---------------------------------------------------------------- sweep state: missing, damaged

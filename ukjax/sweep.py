@@ -111,6 +111,10 @@ METRIC_TEXT = {
 #: tracking errors, whose maps span decades in one sweep and a few percent in another; the
 #: others follow the data (log when positive and spanning more than a factor 20)
 LOG_COLOUR_METRICS = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max", "overshoot")
+#: a [[heatmap]] name: it becomes NAME.png in the output folder (the same plain names the output
+#: folder's run marker may list, app/files.PLAIN_NAME_RE)
+HEATMAP_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=,-]*")
+
 #: the comparisons a [[heatmap]] mask may use
 MASK_OPS = {"<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal}
 BEST = ("min", "max")
@@ -346,9 +350,9 @@ def _heatmap(i, h, grid):
             raise ValueError(f"[[heatmap]] {i + 1}: at.{name} = {v} is not a value of the grid")
         at_idx[name] = int(hit[0])
     name = h.get("name", f"heatmap_{i + 1}_{metric}_{y}_vs_{x}")
-    if (not isinstance(name, str) or not name or any(c in name for c in "/\\") or name.startswith(".")
-            or any(ord(c) < 32 or ord(c) == 127 for c in name)):
-        raise ValueError(f"[[heatmap]] {i + 1}: name must be a plain file name, got {name!r}")
+    if not isinstance(name, str) or not HEATMAP_NAME_RE.fullmatch(name):
+        raise ValueError(f"[[heatmap]] {i + 1}: name must be a plain file name (letters, digits and _ . + = , -, "
+                         f"not starting with a dot; no glob characters, separators or spaces), got {name!r}")
     if len(name.encode("utf-8", "surrogatepass")) > 200:
         raise ValueError(f"[[heatmap]] {i + 1}: name is too long ({len(name)} characters; at most 200 bytes)")
     where = f"[[heatmap]] {i + 1}"

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fnmatch
 import json
 import os
+import re
 import secrets
 import shutil
 import time
@@ -225,19 +225,28 @@ LOCK_NAME = ".ukjax.lock"
 MARK_NAME = ".ukjax-run.json"
 STAGING_PREFIX = ".ukjax-staging-"
 
-#: names (fnmatch patterns; a trailing "/" is a folder of the same kind of files) that ukjax
-#: commands write at the top of an output folder. --overwrite removes these, the files a run's
-#: marker lists, the heatmaps a sweep's meta.json names, temporary files, and nothing else.
+#: the names ukjax commands write at the top of an output folder, as regular expressions that
+#: must match the whole name (a trailing "/" is a folder). Nothing is ever removed by a pattern
+#: of the user's: --overwrite removes, in a folder whose run marker ukjax wrote, the names of
+#: these forms, the plain names the marker lists, the heatmaps a sweep's meta.json names, and
+#: ukjax's own temporary files (TEMP_RE, STAGING_RE) of those names; nothing else.
 KNOWN_OUTPUTS = {
     "simulate": ("metrics.json", "trajectory.npz", "path.png", "x.png", "y.png", "voltages.png",
                  "error.png", "alpha.png"),
-    "reproduce": ("table2.json", "table2.md", "report.md", "fig[0-9][0-9].png", "sweep_fig8_9/"),
+    "reproduce": ("table2.json", "table2.md", "report.md", r"fig\d\d\.png", "hardware.json",
+                  "fig_hw_voltages.png", "sweep_fig8_9/"),
     "sweep": ("results.npz", "results.csv", "meta.json", "spec.toml", "spec.json", "chunks/"),
-    "chunks": ("chunk_[0-9]*.npz", "state.json"),
+    "chunks": (r"chunk_\d+\.npz", "state.json"),
     "tune": ("history.csv", "run.json", "gains.json", "summary.json", "loss.png", "compare.png",
              "compare.csv", "compare.md", "comparison.md", "comparison.png"),
 }
-_TEMP_PATTERNS = (".*.tmp*", STAGING_PREFIX + "*")
+#: a temporary file of atomic_path: "." + the final name + "." + 8 hex digits + ".tmp" + suffix
+TEMP_RE = re.compile(r"\.(?P<base>.+)\.[0-9a-f]{8}\.tmp(?:\.[A-Za-z0-9]+)?")
+#: a staging folder of OutputFolder.staging
+STAGING_RE = re.compile(re.escape(STAGING_PREFIX) + r"[0-9a-f]{8}")
+#: a name that can be one of ukjax's outputs: no glob character, separator, space or control
+#: character, not hidden (a marker that lists anything else is damaged)
+PLAIN_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=,-]*")
 
 
 def _read_marker(folder: str):
@@ -249,26 +258,60 @@ def _read_marker(folder: str):
         return None
 
 
+def _forms(extra=()) -> list:
+    """(regex, is_dir) of every output form: KNOWN_OUTPUTS and ``extra`` (exact names, or
+    (regex,) 1-tuples from _meta_heatmaps)."""
+    out = []
+    for p in [p for v in KNOWN_OUTPUTS.values() for p in v]:
+        out.append((re.compile(p[:-1] if p.endswith("/") else p), p.endswith("/")))
+    for p in extra:
+        if isinstance(p, tuple):
+            out.append((re.compile(p[0]), False))
+        elif isinstance(p, str):
+            out.append((re.compile(re.escape(p[:-1] if p.endswith("/") else p)), p.endswith("/")))
+    return out
+
+
 def _is_known(name: str, is_dir: bool, extra=()) -> bool:
-    pats = [p for v in KNOWN_OUTPUTS.values() for p in v] + list(extra) + list(_TEMP_PATTERNS)
-    for p in pats:
-        if p.endswith("/"):
-            if is_dir and fnmatch.fnmatchcase(name, p[:-1]):
-                return True
-        elif fnmatch.fnmatchcase(name, p):
-            return True
-    return False
+    """Whether ``name`` is of one of ukjax's output forms, or a temporary file or staging folder
+    of ukjax's making (of such a name). Whole-name matches only, never the user's patterns."""
+    forms = _forms(extra)
+
+    def output(n, d):
+        return any(rx.fullmatch(n) and (d == want or not want) for rx, want in forms)
+    if output(name, is_dir):
+        return True
+    if is_dir and STAGING_RE.fullmatch(name):
+        return True
+    m = TEMP_RE.fullmatch(name)
+    return bool(m) and not is_dir and (output(m.group("base"), False) or m.group("base") == MARK_NAME)
 
 
 def _meta_heatmaps(folder: str) -> list:
-    """Heatmap PNG patterns named by a sweep's meta.json (their names come from the spec)."""
+    """The heatmap PNGs a sweep's meta.json names (their names come from the spec, checked as
+    plain names): (regex,) of NAME.png and NAME_d_PARAM.png."""
     try:
         with open(os.path.join(folder, "meta.json"), encoding="utf-8") as f:
             meta = json.load(f)
         names = [h["name"] for h in meta["spec"]["heatmap"]]
     except (OSError, ValueError, KeyError, TypeError):
         return []
-    return [p for n in names if isinstance(n, str) for p in (n + ".png", n + "_d_*.png")]
+    return [(re.escape(n) + suffix,) for n in names if isinstance(n, str) and PLAIN_NAME_RE.fullmatch(n)
+            for suffix in (r"\.png", r"_d_[A-Za-z0-9_]+\.png")]
+
+
+def damaged_marker(marker) -> str | None:
+    """Why a run marker cannot be ukjax's (None: it can): its file list must hold plain names
+    (PLAIN_NAME_RE) only."""
+    if marker is None:
+        return None
+    files_ = marker.get("files", [])
+    if not isinstance(files_, list):
+        return "its file list is not a list"
+    bad = [n for n in files_ if not isinstance(n, str) or not PLAIN_NAME_RE.fullmatch(n)]
+    if bad:
+        return f"it lists {bad[0]!r}, which is no name ukjax writes"
+    return None
 
 
 def owned_files(folder: str, outputs=()) -> list:
@@ -412,19 +455,28 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
         os.lseek(fd, 0, 0)
         os.write(fd, json.dumps({"pid": os.getpid(), "command": cmd}).encode())
         marker = _read_marker(out)
+        why = damaged_marker(marker)
+        if why:
+            raise ValueError(f"output folder {out!r} has a damaged run marker {MARK_NAME} ({why}); "
+                             "ukjax will not delete anything there: use another --out")
         same = (marker is not None and marker.get("command") == cmd
                 and marker.get("fingerprint") == fingerprint)
-        # leftovers of an interrupted run (ours to remove: we hold the folder)
-        for name in os.listdir(out):
-            if any(fnmatch.fnmatchcase(name, p) for p in _TEMP_PATTERNS):
+        # leftovers of an interrupted run of this same run: only after the ownership check, only
+        # in a folder whose marker ukjax wrote, and only temporary files and staging folders of
+        # ukjax's own names (a folder without a marker keeps everything: it is not ours)
+        if same:
+            for name in os.listdir(out):
                 p = os.path.join(out, name)
-                shutil.rmtree(p, ignore_errors=True) if os.path.isdir(p) else os.remove(p)
+                if (STAGING_RE.fullmatch(name) and os.path.isdir(p) and not os.path.islink(p)) or \
+                        (TEMP_RE.fullmatch(name) and not os.path.isdir(p) and _is_known(name, False, outputs)):
+                    shutil.rmtree(p, ignore_errors=True) if os.path.isdir(p) else os.remove(p)
         present = [n for n in os.listdir(out) if n not in (LOCK_NAME, MARK_NAME)]
         previous = [n for n in (marker or {}).get("files", []) if isinstance(n, str)] if same else []
         if present and not same:
             if not overwrite:
                 raise ValueError(prefix + _refusal(out, cmd, marker, present, outputs, other))
-            _remove_owned(out, outputs)
+            if marker is not None:  # --overwrite removes ukjax's files only where its marker is
+                _remove_owned(out, outputs)
         elif overwrite and same:
             _remove_owned(out, outputs)
             previous = []
@@ -446,6 +498,7 @@ def _refusal(out, cmd, marker, present, outputs, other="another configuration") 
     owned = [n for n in present if n not in foreign]
     if owned:
         return (f"output folder {out!r} holds ukjax outputs of an unrecorded run ({', '.join(owned[:3])}"
-                f"{', ...' if len(owned) > 3 else ''})" + tail)
+                f"{', ...' if len(owned) > 3 else ''}); use another --out, or --overwrite to write over them "
+                "(without a run marker ukjax deletes nothing there)")
     return (f"output folder {out!r} is not empty ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) "
             "and holds no ukjax run; use another --out, or --overwrite to write beside these files")
