@@ -67,6 +67,10 @@ BAD = [
     (["--T", "0.01", "--dt", "0.01"], "dt must be smaller than T"),
     (["--set", "t_s=0.2"], "t_s must be smaller than T"),
     (["--set", "t_s=5"], "t_s must be smaller than T"),
+    # issue 35: nonsense that used to pass
+    (["--control-period", "1e9"], "not one control sample"),
+    (["--saturation", "smooth"], "needs a voltage limit"),
+    (["--dt", "0.0007"], "T must be a whole multiple of dt"),
 ]
 
 
@@ -81,6 +85,16 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, extra, msg):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and msg in lines[0], err
     assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_misspelled_top_level_key_of_a_gains_file_is_an_error(tmp_path, capsys):
+    g = tmp_path / "g.json"
+    g.write_text(json.dumps({"controller": "arc", "params": {"k_c": 5.0}, "hardwre": {"control_period": 0.002}}))
+    out = tmp_path / "never"
+    code, _, err = _run_main(["simulate", "--T", "0.2", "--set", "t_s=0.1", "--gains", str(g), "--out", str(out)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "unknown top-level key 'hardwre'" in err and "hardware" in err
     assert not out.exists()
 
 

@@ -212,6 +212,10 @@ def _number(v, what: str) -> float:
     return x
 
 
+#: the top-level keys of a gains file in its {"params": ...} form (tune's gains.json writes them all)
+GAINS_FILE_KEYS = ("controller", "trajectory", "params", "tuned", "T", "dt", "hardware")
+
+
 def gains_from_mapping(data, source: str = "gains") -> tuple:
     """Parameter overrides from a parsed gains file.
 
@@ -231,6 +235,9 @@ def gains_from_mapping(data, source: str = "gains") -> tuple:
     if controller is not None and controller not in CONTROLLER_PARAMS:
         raise ValueError(f"{source}: unknown controller {controller!r}; known: {', '.join(CONTROLLER_PARAMS)}")
     if "params" in data:
+        unknown = sorted(set(data) - set(GAINS_FILE_KEYS))
+        if unknown:
+            raise ValueError(f"{source}: unknown top-level key {unknown[0]!r}; known: {', '.join(GAINS_FILE_KEYS)}")
         values = data["params"]
         if not isinstance(values, dict):
             raise ValueError(f"{source}: 'params' must be an object of name: value, got {type(values).__name__}")

@@ -40,8 +40,9 @@ class Config:
         name is a new Constraint and compiles anew).
       controller: 'arc' (adaptive robust, eqs. 25-29) or 'pid'.
       gamma: 'eq51' (scalar alpha, the paper's simulation) or 'eq50' (3-vector alpha).
-      T: simulated time [s]; dt: RK4 step [s] (the step is T / round(T / dt)); None means the
-        trajectory's default (params.default_dt), resolved at construction.
+      T: simulated time [s]; dt: RK4 step [s], T a whole multiple of it (within 1e-9 relative;
+        the step is T / round(T / dt)); None means the trajectory's default (params.default_dt),
+        resolved at construction.
       record_every: store the state every this many steps for plots (0: store nothing).
       remat_every: reverse mode's checkpoints (0: none): every step, and chunks of this many
         steps when shorter than the horizon (integrate.solve; tune.remat_steps picks it from the
@@ -92,6 +93,10 @@ class Config:
                 raise ValueError(f"{name} must be a positive finite number, got {v}")
         if self.dt >= self.T:
             raise ValueError(f"dt must be smaller than T, got dt={self.dt}, T={self.T}")
+        steps = self.T / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ValueError(f"T must be a whole multiple of dt, got T={self.T:g}, dt={self.dt:g} "
+                             f"({steps:.6g} steps); try dt = {self.T / max(1, round(steps)):.6g}")
         for name in ("record_every", "remat_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -109,6 +114,9 @@ class Config:
             sub, n = Tc / self.step, self.T / Tc
             if abs(sub - round(sub)) > 1e-9 * max(1.0, sub) or round(sub) < 1:
                 raise ValueError(f"control_period must be a whole multiple of the step {self.step:g} s, got {Tc:g}")
+            if round(n) < 1:
+                raise ValueError(f"control_period {Tc:g} s is longer than the run (T = {self.T:g} s): "
+                                 "not one control sample")
             if abs(n - round(n)) > 1e-9 * max(1.0, n):
                 raise ValueError(f"T must be a whole multiple of control_period, got T={self.T:g}, control_period={Tc:g}")
         if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
@@ -170,6 +178,8 @@ def check_run(cfg: Config, p: Params) -> None:
     t_s = float(p.t_s)
     if not t_s < cfg.n_steps * cfg.step:
         raise ValueError(f"t_s must be smaller than T, got t_s={t_s:g}, T={cfg.n_steps * cfg.step:g}")
+    if cfg.saturation == "smooth" and not math.isfinite(float(p.U_max)):
+        raise ValueError("saturation 'smooth' needs a voltage limit (set U_max): without one it does nothing")
     noisy = float(p.noise_q) > 0 or float(p.noise_v) > 0
     if noisy and not cfg.sampled:
         raise ValueError("noise_q and noise_v need sampled control (a control_period > 0)")
