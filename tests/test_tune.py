@@ -489,9 +489,12 @@ def test_remat_steps_keeps_every_step_while_it_fits_and_chunks_beyond():
     R = tune.remat_steps(cfg, fit + 1)
     assert R < n and n % R == 0 and 142 <= R <= 284  # ceil(sqrt(20000)) = 142
     assert tune.remat_bytes(cfg, fit + 1) < tune.remat_bytes(cfg, fit) / 50
-    for m in (1, 2):  # nothing to chunk
-        short = Config(T=m * 1e-3 * 1.0000001, dt=1e-3)
-        assert short.n_steps == m and tune.remat_steps(short, 10 ** 9) == m
+    # nothing to chunk; a one-step Config is refused since dt must be smaller than T and divide it
+    # (sim.Config), so one step is a stand-in with what remat_steps reads
+    from types import SimpleNamespace
+    for short in (SimpleNamespace(n_steps=1, delay=0), Config(T=2e-3, dt=1e-3)):
+        m = short.n_steps
+        assert m in (1, 2) and tune.remat_steps(short, 10 ** 9) == m
     odd = Config(T=19.997)  # a prime number of steps: no divisor, ceil(sqrt) with a shorter last chunk
     assert odd.n_steps == 19997 and tune.remat_steps(odd, 10 ** 4) == 142
     delayed = Config(T=20.0, control_period=2e-3, delay=3)

@@ -165,3 +165,19 @@ def test_cli_noise_seeds_budget_and_outputs(tmp_path, capsys):
     s, run = _load(out, "summary.json"), _load(out, "run.json")
     assert s["method"] == "cmaes" and s["method_reason"] == "--method cmaes" and s["rollouts"] == 2 * 2 * 1
     assert s["diverged"]["plants"] == 2 and run["noise_seeds"] == 2 and s["gradient_check"]["rollouts"] == 4 * 2
+
+
+def test_population_objective_on_a_plant_batch_is_the_training_loss_per_candidate():
+    """--robust with CMA-ES: each candidate's J over the population x plants batch is what the
+    gradient's training loss (objective_fn) gives at those gains, reduced the same way."""
+    base = default_params("circle", t_s=0.25)
+    cfg = Config(T=0.5)
+    plants = tune.sample_plants(jax.random.PRNGKey(3), base, 3)
+    names = ("k_c", "lam")
+    theta = np.asarray([[8.0, 4.0], [4.0, 6.0]])
+    for flavour in ("mean", "max"):
+        J, left = tune._population_program(cfg, names, True, flavour, None)(theta, tune._as_arrays(plants))
+        loss = jax.jit(tune.objective_fn(cfg, names, True, flavour))
+        ref = [float(loss(th, tune._as_arrays(plants))[0]) for th in theta]
+        np.testing.assert_allclose(np.asarray(J), ref, rtol=1e-12)
+        assert np.all(np.asarray(left) == 0)

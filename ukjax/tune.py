@@ -762,6 +762,24 @@ def _population_program(cfg: Config, names: tuple, batched: bool, flavour: str, 
     return xla.jit(population_objective(cfg, names, batched, flavour, weights))
 
 
+def _on_mesh(pop: Callable, rows: int) -> Callable:
+    """pop with its inputs placed on every device of the mesh its ``rows`` rollouts are spread
+    over (replicated, or as a plant batch already is): a kept trace (traces.cached) is called with
+    committed arrays, and one device's would clash with the program's sharding."""
+    mesh = _batch_mesh(rows)
+    if mesh is None:
+        return pop
+    from jax.sharding import NamedSharding, PartitionSpec
+    rep = NamedSharding(mesh, PartitionSpec())
+
+    def place(v):
+        if isinstance(v, jax.Array) and len(v.devices()) > 1:
+            return v
+        return _put(np.asarray(v), rep)
+
+    return lambda thetas, data: pop(place(thetas), jax.tree.map(place, data))
+
+
 class GradientCheck(NamedTuple):
     """Does the gradient predict how J changes over a step of the size tuning takes?"""
     informative: bool
@@ -1096,6 +1114,9 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
             check, chosen, reason = None, "gradient", "several processes: the gradient (no gradient check)"
         else:
             pop = _population_program(cfg, names, plants is not None, flavour, None)
+            # its trace kept between runs, as the train step's (a warm `tune` then only loads it)
+            pop = _on_mesh(traces.cached("population_objective", pop, (cfg, names, plants is not None, flavour, None)),
+                           n * (CHECK_DIRECTIONS + 1))
             check = gradient_check(pop, u0, first[3], data, check_step(lr, len(names)),
                                    jax.random.fold_in(key, 2), n)
             chosen, reason = choose_method(method, check)
