@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from ukjax import xla
-from ukjax import bench
+from ukjax.bench import harness as bench
 from ukjax.bench import peers
 from ukjax.objective import objective
 from ukjax.params import Params, default_params

@@ -60,12 +60,12 @@ def installed(tmp_path_factory):
 
 
 WHERE = """
-import json, os, ukjax, ukjax.specs, ukjax.bench
+import json, os, ukjax, ukjax.specs, ukjax.bench.harness
 from ukjax.bench import peers, runner
 print(json.dumps({
     "ukjax": ukjax.__file__, "peers": peers.__file__, "runner": runner.__file__,
     "spec": ukjax.specs.spec_file("fig8_9.toml"), "specs": ukjax.specs.known_specs(),
-    "bench_run": callable(ukjax.bench.run)}))
+    "bench_run": callable(ukjax.bench.harness.run)}))
 """
 
 

@@ -290,7 +290,7 @@ COMMANDS = {
     "sweep": ("ukjax.app.sweep", "run"),
     "tune": ("ukjax.app.tune", "run"),
     "bounds": ("ukjax.app.bounds", "run"),
-    "bench": ("ukjax.bench", "run"),
+    "bench": ("ukjax.bench.harness", "run"),
     "params": ("ukjax.app.params_cmd", "run"),
     "compare": ("ukjax.app.compare", "run"),
 }

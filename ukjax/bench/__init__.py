@@ -6,9 +6,8 @@
   peers.py    the peers (NumPy, numba prange, scipy solve_ivp): the closed loop written again
               without ukjax; it imports nothing from ukjax.
 
+The CLI's `bench` flags live in ukjax/cli.py like every command's; it calls harness.run. This
+file imports nothing, so ``import ukjax.bench.peers`` loads the peers alone (no package cycle).
 The measured record of the reference machine stays in the repository's benchmarks/ folder.
 numba and scipy come with the optional extra: pip install 'ukjax[bench]'.
 """
-from .harness import EXTRA_HINT, Worker, host_devices, require_extra, run, run_bench, run_bench_cli
-
-__all__ = ["EXTRA_HINT", "Worker", "host_devices", "require_extra", "run", "run_bench", "run_bench_cli"]

@@ -910,8 +910,3 @@ def run(out: str, quick: bool = False, **ignored) -> int:
         print(f"{'met   ' if t['met'] else 'MISSED'} {t['target']}: {t['value']}")
     print(f"wrote {os.path.join(out, 'RESULTS.md')} ({res['wall_s']:.0f} s)")
     return 0
-
-
-def run_bench_cli(args) -> int:
-    """The argparse-namespace entry that cli.py calls today; run() is the one to keep."""
-    return run(out=args.out, quick=args.quick)
