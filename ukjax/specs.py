@@ -44,3 +44,17 @@ def gains_file(name: str) -> str:
     if "/" in fname or fname not in known:
         raise ValueError(f"unknown gains file {name!r}; shipped: {', '.join(known) or 'none'}")
     return str(folder / fname)
+
+
+def shipped_or_path(path: str, lookup, folders: tuple) -> str:
+    """``path`` as given, or the shipped file it names when it is no file here: a bare name (with
+    or without its extension) or FOLDER/NAME for a folder in ``folders`` (the repository's
+    sweeps/ and ukjax/gains/, so the README's commands work from any folder after install)."""
+    parts = path.replace("\\", "/").split("/")
+    name = parts[-1]
+    if len(parts) == 1 or "/".join(parts[:-1]).rstrip("/") in folders:
+        try:
+            return lookup(name)
+        except ValueError:
+            pass
+    return path

@@ -46,7 +46,12 @@ def _no_duplicates(source, duplicates):
 
 
 def _read_json(path: str, duplicates=None):
-    """Parse a gains file. duplicates: a list that receives keys given twice in one object."""
+    """Parse a gains file (a path, or the name of a shipped one: circle_arc_24V_tc5ms).
+    duplicates: a list that receives keys given twice in one object."""
+    import os
+    from .. import specs
+    if not os.path.exists(path):
+        path = specs.shipped_or_path(path, specs.gains_file, ("gains", "ukjax/gains"))
     try:
         with open(path, "rb") as f:
             raw = f.read()

@@ -54,18 +54,17 @@ def spec_path(name: str) -> str:
 
 
 def read_spec_text(path: str) -> str:
-    """The text of a spec file; a bare name that is not a file here is looked up among the shipped specs."""
+    """The text of a spec file; a name that is not a file here (fig8_9, fig8_9.toml,
+    sweeps/fig8_9.toml) is looked up among the shipped specs."""
     p = str(path)
-    if not os.path.exists(p) and os.path.basename(p) == p and p.endswith(".toml"):
-        try:
-            p = spec_path(p)
-        except ValueError:
-            pass  # report the name as given
+    if not os.path.exists(p):
+        p = specs.shipped_or_path(p, specs.spec_file, ("sweeps",))
     try:
         with open(p, "rb") as f:
             raw = f.read()
     except OSError as err:
-        raise ValueError(f"cannot read spec {str(path)!r}: {err.strerror or err}") from None
+        raise ValueError(f"cannot read spec {str(path)!r}: {err.strerror or err} (the shipped specs, by name: "
+                         f"{', '.join(specs.known_specs())})") from None
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as err:
