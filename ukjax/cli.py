@@ -278,7 +278,7 @@ def build_parser():
 
     p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): figures, compare.md, compare.csv")
     p.add_argument("runs", nargs="+", metavar="DIR", help="run folders written by `ukjax simulate` (or `ukjax tune`)")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for compare.md, compare.csv and compare_*.png (created)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for compare.md, compare.csv and compare.png (created)")
     p.add_argument("--labels", default=None, metavar="A,B,...", help="one label per run (default: the folder names)")
     return ap
 

@@ -9,6 +9,7 @@ write_files), from the rollouts it has already run.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -135,6 +136,10 @@ def load_runs(folders, labels=None):
         labels = [s.strip() for s in labels.split(",")] if isinstance(labels, str) else list(labels)
         if len(labels) != len(folders) or not all(labels):
             raise ValueError(f"--labels needs {len(folders)} non-empty names, got {len(labels)}")
+        twice = [lb for i, lb in enumerate(labels) if lb in labels[:i]]
+        if twice:
+            raise ValueError(f"--labels must be distinct: {twice[0]!r} is given twice "
+                             "(each label names one run in compare.csv, compare.md and the figure)")
     else:
         labels = [os.path.basename(os.path.normpath(f)) or f for f in folders]
         seen = {}
@@ -156,6 +161,11 @@ def load_runs(folders, labels=None):
         else:
             raise ValueError(f"{folder} holds neither a simulate run (metrics.json, trajectory.npz) "
                              "nor a tune run (gains.json, summary.json, run.json)")
+    names = [r[0] for r in runs]
+    twice = [lb for i, lb in enumerate(names) if lb in names[:i]]
+    if twice:  # e.g. --labels "a,a before" with a tune folder first (it gives "a before", "a after")
+        raise ValueError(f"two runs would both be labelled {twice[0]!r} (a tune folder gives "
+                         "'LABEL before' and 'LABEL after'); give --labels that keep them apart")
     return runs
 
 
@@ -228,14 +238,54 @@ def compare_markdown(runs, figure="compare.png", heading="Run comparison (`ukjax
     return "\n".join(lines)
 
 
+def _inputs_fingerprint(runs, labels) -> str:
+    """Identity of a compare run (its folder's run marker): the input folders (resolved) and the
+    labels; the same comparison again may write over its own compare.* files."""
+    import hashlib
+    key = json.dumps({"runs": [os.path.realpath(r) for r in runs], "labels": labels}, sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _check_out(runs, out) -> None:
+    """Refuse an --out that is one of the input folders or inside one (compare would write into
+    a run it reads), before anything is created."""
+    o = os.path.realpath(out)
+    for r in runs:
+        r_ = os.path.realpath(r)
+        if o == r_:
+            raise ValueError(f"--out {out!r} is the input folder {r!r}: compare writes its files into "
+                             "a folder of its own; use another --out")
+        if os.path.commonpath([o, r_]) == r_:
+            raise ValueError(f"--out {out!r} is inside the input folder {r!r}: compare writes its files "
+                             "into a folder of its own; use another --out")
+
+
 def run(runs, out, labels=None):
     """``ukjax compare DIR DIR ... --out DIR [--labels a,b,...]``.
+
+    Like every command that writes a folder, it holds --out with files.locked_output (the lock,
+    a run marker of this comparison's inputs; a folder held by another process, or holding
+    another run or files ukjax did not write, is refused) and writes compare.png, compare.csv
+    and compare.md into a staging folder that is moved into place once all three are written.
+    compare has no --overwrite: a folder holding another run is refused with "use another --out".
 
     Raises: ValueError / OSError with a one-line message, before anything is written.
     """
     loaded = load_runs(runs, labels)
+    _check_out(runs, out)
     files.check_writable(out)
-    files.ensure_dir(out)
-    write_files(out, loaded)
+    fp = _inputs_fingerprint(runs, [lb for lb, *_ in loaded])
+    with contextlib.ExitStack() as stack:
+        try:
+            folder = stack.enter_context(files.locked_output(out, "compare", fp, other="other runs or labels"))
+        except ValueError as err:  # the refusal's advice, without the --overwrite compare lacks
+            msg = str(err)
+            cut = msg.find("; use another --out")
+            if cut < 0 or "--overwrite" not in msg[cut:]:
+                raise
+            raise ValueError(msg[:cut] + "; use another --out, or an empty one") from None
+        with folder.staging() as stage:
+            write_files(stage, loaded)
+            folder.commit(stage)
     print(f"wrote {os.path.join(out, 'compare.md')}")
     return 0

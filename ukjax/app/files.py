@@ -239,6 +239,7 @@ KNOWN_OUTPUTS = {
     "chunks": (r"chunk_\d+\.npz", "state.json"),
     "tune": ("history.csv", "run.json", "gains.json", "summary.json", "loss.png", "compare.png",
              "compare.csv", "compare.md", "comparison.md", "comparison.png"),
+    "compare": ("compare.png", "compare.csv", "compare.md"),
 }
 #: a temporary file of atomic_path: "." + the final name + "." + 8 hex digits + ".tmp" + suffix
 TEMP_RE = re.compile(r"\.(?P<base>.+)\.[0-9a-f]{8}\.tmp(?:\.[A-Za-z0-9]+)?")

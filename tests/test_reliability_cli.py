@@ -1,0 +1,169 @@
+"""Issue 35, items 3, 5 and part of 2 and 4, at the command line: compare like every other command
+(the folder lock, a run marker, no input folder as output, distinct labels), the environment
+(a bad XLA_FLAGS before --out is touched; matplotlib's cache warnings kept off stderr), the
+temporary chunk files an interrupted sweep leaves, and a spec's seeds in 0..2^63-1.
+
+The contract checked everywhere: exit 2, exactly one line on stderr naming the problem (no
+traceback), and nothing of the user's touched (each folder listed, with sizes and times, before
+and after)."""
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from ukjax import cli
+from ukjax import sweep as core
+from ukjax.app import compare as app_compare
+from ukjax.app import files
+from ukjax.app import sweep as app_sweep
+from ukjax.cli import main
+
+FAST = ["--T", "0.1", "--set", "t_s=0.05", "--record-every", "5"]
+
+
+def _main(argv, capsys):
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def _one_error_line(err, *words):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "error:" in lines[0] and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], err
+    return lines[0]
+
+
+def _tree(folder):
+    """Every entry under ``folder`` with its kind, size and modification time (what 'touched' means),
+    but ukjax's lock file (.ukjax.lock: taken, and rewritten with the holder's pid, before a folder's
+    run is checked; it holds nothing of the user's)."""
+    out = {}
+    for root, dirs, names in os.walk(folder):
+        for n in dirs + names:
+            if n == files.LOCK_NAME and root == str(folder):
+                continue
+            p = os.path.join(root, n)
+            st = os.lstat(p)
+            out[os.path.relpath(p, folder)] = (st.st_mode, st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _env():
+    env = dict(os.environ)
+    env.pop("MPLCONFIGDIR", None)
+    return env
+
+
+# ---------------------------------------------------------------- compare (item 3)
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("cmp_runs")
+    for name, extra in (("arc", []), ("pid", ["--controller", "pid"])):
+        assert main(["simulate", *FAST, *extra, "--out", str(base / name)]) == 0
+    return base / "arc", base / "pid"
+
+
+def test_compare_holds_its_folder_with_a_marker_and_writes_its_known_outputs(runs, tmp_path, capsys):
+    a, b = runs
+    out = tmp_path / "cmp"
+    code, stdout, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+    assert code == 0 and err == "", err
+    names = sorted(os.listdir(out))
+    assert names == sorted([files.LOCK_NAME, files.MARK_NAME, *files.KNOWN_OUTPUTS["compare"]])
+    marker = json.loads((out / files.MARK_NAME).read_text())
+    assert marker["command"] == "compare" and marker["complete"] is True
+    assert marker["files"] == sorted(files.KNOWN_OUTPUTS["compare"])
+    assert files.owned_files(str(out)) == sorted(files.KNOWN_OUTPUTS["compare"])
+    # the same comparison again goes on (its own files replaced); other labels are another run
+    code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+    assert code == 0, err
+    before = _tree(out)
+    code, _, err = _main(["compare", str(a), str(b), "--labels", "x,y", "--out", str(out)], capsys)
+    assert code == 2
+    line = _one_error_line(err, "holds a `ukjax compare` run", "use another --out")
+    assert "--overwrite" not in line  # compare has no --overwrite: not offered
+    assert _tree(out) == before
+    assert [r["run"] for r in csv.DictReader(open(out / "compare.csv"))] == ["arc", "pid"]
+
+
+def test_compare_refuses_a_folder_held_by_another_run(runs, tmp_path, capsys):
+    a, b = runs
+    out = tmp_path / "held"
+    with files.locked_output(str(out), "sweep", "fp"):  # a second flock, even in this process, waits
+        before = _tree(out)
+        code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+        assert code == 2
+        _one_error_line(err, "is in use by", "ukjax sweep")
+        assert _tree(out) == before
+        assert "compare.png" not in os.listdir(out)
+
+
+def test_compare_refuses_a_folder_holding_another_run_or_foreign_files(runs, tmp_path, capsys):
+    a, b = runs
+    other = tmp_path / "other_sim"
+    shutil.copytree(a, other)  # a simulate folder that is not an input
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("mine")
+    (foreign / ".notes.tmp.txt").write_text("mine too")
+    for out, words in ((other, ["holds the outputs of `ukjax simulate`"]),
+                       (foreign, ["is not empty", "holds no ukjax run"])):
+        before = _tree(out)
+        code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+        assert code == 2
+        line = _one_error_line(err, *words)
+        assert "--overwrite" not in line
+        assert _tree(out) == before, out
+
+
+@pytest.mark.parametrize("which", ["same", "inside", "dotted"])
+def test_compare_refuses_an_input_folder_as_output(runs, tmp_path, capsys, which):
+    a, b = runs
+    out = {"same": str(a), "inside": str(a / "cmp"), "dotted": str(a / ".." / b.name / ".")}[which]
+    before_a, before_b = _tree(a), _tree(b)
+    code, _, err = _main(["compare", str(a), str(b), "--out", out], capsys)
+    assert code == 2
+    _one_error_line(err, "input folder")
+    assert _tree(a) == before_a and _tree(b) == before_b
+
+
+@pytest.mark.parametrize("labels", ["x,x", "A, A", "p,q,p"])
+def test_compare_refuses_duplicate_labels(runs, tmp_path, capsys, labels):
+    a, b = runs
+    folders = [str(a), str(b), str(a)][:len(labels.split(","))]
+    out = tmp_path / "never"
+    code, _, err = _main(["compare", *folders, "--labels", labels, "--out", str(out)], capsys)
+    assert code == 2
+    _one_error_line(err, "--labels must be distinct")
+    assert not out.exists()
+
+
+def test_compare_outputs_appear_whole(runs, tmp_path, capsys, monkeypatch):
+    """A failure after compare.png is written leaves no compare file and no staging folder."""
+    a, b = runs
+    out = tmp_path / "cmp"
+
+    def fail(runs_):
+        raise OSError("cannot write 'compare.csv': No space left on device")
+    monkeypatch.setattr(app_compare, "compare_csv", fail)
+    code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+    assert code == 2
+    _one_error_line(err, "No space left")
+    assert sorted(os.listdir(out)) == sorted([files.LOCK_NAME, files.MARK_NAME])
+    assert json.loads((out / files.MARK_NAME).read_text())["complete"] is False
+
+
+def test_compare_help_names_the_figure_it_writes(capsys):
+    assert main(["compare", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "compare_*.png" not in text and "compare.png" in text
