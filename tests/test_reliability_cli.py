@@ -167,3 +167,99 @@ def test_compare_help_names_the_figure_it_writes(capsys):
     assert main(["compare", "--help"]) == 0
     text = capsys.readouterr().out
     assert "compare_*.png" not in text and "compare.png" in text
+
+
+# ---------------------------------------------------------------- the environment (item 5)
+
+BAD_XLA = ["--xla_this_flag_does_not_exist=1", "--xla_force_host_platform_device_count=abc", "garbage"]
+
+
+@pytest.mark.parametrize("flags", BAD_XLA)
+def test_a_bad_xla_flags_fails_in_one_line_before_the_folder_is_touched(tmp_path, flags):
+    new, mine = tmp_path / "new", tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("mine")
+    (mine / ".draft.tmpl").write_text("mine")
+    for out in (new, mine):
+        before = _tree(mine)
+        p = subprocess.run([sys.executable, "-m", "ukjax.cli", "simulate", "--T", "0.05", "--set", "t_s=0.01",
+                            "--out", str(out)], env=dict(_env(), XLA_FLAGS=flags), capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2, p.stderr
+        line = _one_error_line(p.stderr, "ukjax simulate: error: XLA_FLAGS", "fix or unset XLA_FLAGS")
+        assert flags.split("=")[0].lstrip("-") in line or "Could not open file" in line, line
+        assert p.stdout == ""
+        assert not new.exists()
+        assert _tree(mine) == before  # no lock, no marker, no staging folder
+
+
+def test_xla_flags_check_passes_good_flags_and_is_asked_once(monkeypatch):
+    assert cli._probe_xla_flags("--xla_cpu_enable_fast_math=false", _env()) is None
+    assert "Unknown flag" in cli._probe_xla_flags("--xla_this_flag_does_not_exist=1", _env())
+    asked = []
+    monkeypatch.setattr(cli, "_probe_xla_flags", lambda flags, env: asked.append(flags) or "bad")
+    monkeypatch.setattr(cli, "_checked_flags", {})
+    from ukjax import xla
+    monkeypatch.setattr(xla, "_backends_started", lambda: False)
+    # ukjax's own entries are not asked about
+    cli._check_xla_flags({"XLA_FLAGS": f"{xla.FLAG} --xla_force_host_platform_device_count=2"})
+    cli._check_xla_flags({})
+    assert asked == []
+    for _ in range(2):
+        with pytest.raises(ValueError, match="XLA_FLAGS is refused by XLA: bad"):
+            cli._check_xla_flags({"XLA_FLAGS": "--xla_whatever=1"})
+    assert asked == ["--xla_whatever=1"]  # once per process
+    # a process whose backend runs has had its flags accepted already
+    monkeypatch.setattr(xla, "_backends_started", lambda: True)
+    cli._check_xla_flags({"XLA_FLAGS": "--xla_other=1"})
+    assert asked == ["--xla_whatever=1"]
+
+
+def test_matplotlib_dirs_are_redirected_only_when_unwritable(tmp_path):
+    from ukjax.app import plots
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    env = {"XDG_CACHE_HOME": str(a_file), "XDG_CONFIG_HOME": str(tmp_path / "config")}
+    plots._quiet_matplotlib_dirs(env)
+    d = env["MPLCONFIGDIR"]
+    assert os.path.isdir(d) and os.access(d, os.W_OK) and not os.path.islink(d)
+    assert not os.stat(d).st_mode & 0o022
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache"), "XDG_CONFIG_HOME": str(tmp_path / "config")}
+    plots._quiet_matplotlib_dirs(env)
+    assert "MPLCONFIGDIR" not in env  # writable: matplotlib's own folders, untouched
+    env = {"MPLCONFIGDIR": str(a_file)}
+    plots._quiet_matplotlib_dirs(env)
+    assert env["MPLCONFIGDIR"] != str(a_file) and os.path.isdir(env["MPLCONFIGDIR"])
+
+
+FIGURE = textwrap.dedent("""
+    import sys
+    from ukjax.app import files, plots
+    fig, ax = plots.plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    files.save_figure(fig, sys.argv[1])
+""")
+
+
+@pytest.mark.parametrize("case", ["xdg_cache_is_a_file", "home_is_a_file", "read_only_home"])
+def test_matplotlib_prints_nothing_without_a_writable_cache(tmp_path, case):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    env = _env()
+    env.pop("XDG_CACHE_HOME", None)
+    env.pop("XDG_CONFIG_HOME", None)
+    if case == "xdg_cache_is_a_file":
+        env["XDG_CACHE_HOME"] = str(a_file)
+    elif case == "home_is_a_file":
+        env["HOME"] = str(a_file)
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root writes into a read-only folder")
+        home = tmp_path / "home"
+        home.mkdir()
+        home.chmod(0o555)
+        env["HOME"] = str(home)
+    p = subprocess.run([sys.executable, "-c", FIGURE, str(tmp_path / "f.png")], env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    assert (tmp_path / "f.png").stat().st_size > 1000

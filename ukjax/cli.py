@@ -35,6 +35,60 @@ def _configure_jax(x32: bool, devices: int | None = None):
     _configure_cache(jax)
 
 
+#: XLA_FLAGS entries known good without asking XLA: ukjax's own (ukjax/xla.py) and a plain host
+#: device count (what ukjax, its tests and its benchmarks set)
+_KNOWN_GOOD_FLAG = re.compile(r"--xla_force_host_platform_device_count=[1-9][0-9]{0,5}")
+#: what XLA logs when it refuses XLA_FLAGS (glog lines: "F1222 13:15:17.2 123 file.cc:234] text")
+_XLA_LOG = re.compile(r"^[FE]\d{4} [\d:.]+\s+\d+ (?P<file>[\w.]+):\d+\] (?P<msg>.*)$")
+_checked_flags: dict = {}  # XLA_FLAGS -> the refusal (None: accepted), once per process
+
+
+def _check_xla_flags(environ=os.environ) -> None:
+    """Raise ValueError (one line) if XLA would refuse the user's XLA_FLAGS.
+
+    XLA parses XLA_FLAGS when JAX starts its first backend, and an unknown flag or a bad value
+    is a fatal error there: XLA ends the process itself (LOG(FATAL), exit 1, with its own log
+    lines and, for a bad value, its whole flag table), which no Python code can catch, and which
+    would come after a command has locked and marked its --out. So when XLA_FLAGS holds anything
+    but ukjax's own entries, a short subprocess starts a CPU backend with the same XLA_FLAGS
+    first (about 0.7 s), before any command touches its output folder. The backend is not
+    started in this process instead: a --distributed run must call jax.distributed.initialize
+    before any backend exists. Once this process has a backend, its flags were accepted (and
+    later changes have no effect), so nothing is checked. A probe that cannot run, or fails
+    without XLA's flag messages, lets the command go on (it then fails as it would have)."""
+    flags = environ.get("XLA_FLAGS", "")
+    from . import xla
+    if all(t == xla.FLAG or _KNOWN_GOOD_FLAG.fullmatch(t) for t in flags.split()) or xla._backends_started():
+        return
+    if flags not in _checked_flags:
+        _checked_flags[flags] = _probe_xla_flags(flags, environ)
+    if _checked_flags[flags]:
+        raise ValueError(f"XLA_FLAGS is refused by XLA: {_checked_flags[flags]}; fix or unset XLA_FLAGS")
+
+
+def _probe_xla_flags(flags: str, environ) -> str | None:
+    """XLA's reason to refuse ``flags`` (one line), from a fresh process's CPU backend; None if
+    it starts (or the probe cannot tell)."""
+    import subprocess
+    env = dict(environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", TF_CPP_MIN_LOG_LEVEL="0")
+    try:
+        p = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, text=True,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           timeout=120)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if p.returncode == 0:
+        return None
+    found = [m for m in map(_XLA_LOG.match, p.stderr.splitlines()) if m]
+    flag_msgs = [m for m in found if "flag" in m.group("file")]  # parse_flags_from_env.cc, command_line_flags.cc
+    if not flag_msgs:
+        return None
+    # a bad value: the E line says which ("Couldn't interpret value abc for flag ..."), the F line
+    # only that parsing failed; an unknown flag or a stray word: the F line says it
+    errors = [m for m in flag_msgs if m.group(0).startswith("E")]
+    return (errors or flag_msgs)[0].group("msg").strip().rstrip(".")
+
+
 #: values of UKJAX_CACHE_DIR that turn the persistent compilation cache off
 CACHE_OFF = ("", "0", "off", "none", "no")
 #: programs that compile faster than this get no cache entry [s]: none, since even the small
@@ -303,6 +357,7 @@ def main(argv=None):
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     kwargs = {k: v for k, v in vars(args).items() if k != "command"}
     try:
+        _check_xla_flags()  # before any command touches its --out (XLA would end the process later)
         _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))
         import importlib
         module, name = COMMANDS[args.command]

@@ -1,7 +1,62 @@
 """All figures (the only module that imports matplotlib; the Agg backend, no display needed)."""
 from __future__ import annotations
 
-import matplotlib
+import os
+import stat
+import tempfile
+
+
+def _writable_dir(path: str) -> bool:
+    """Whether matplotlib could keep its config or cache in ``path`` (as it checks: created with
+    its parents if missing, then a writable folder)."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except (OSError, ValueError):
+        return False
+    return os.path.isdir(path) and os.access(path, os.W_OK)
+
+
+def _quiet_matplotlib_dirs(environ=os.environ) -> None:
+    """Give matplotlib a writable config/cache folder before it is imported, so that a read-only
+    home, or an XDG_CACHE_HOME / XDG_CONFIG_HOME / MPLCONFIGDIR that is a file, prints nothing:
+    matplotlib would make a temporary folder itself, with two warning lines on stderr. Where the
+    folder it would use (MPLCONFIGDIR, else $XDG_CONFIG_HOME/matplotlib and
+    $XDG_CACHE_HOME/matplotlib, else under ~/.config and ~/.cache) is not writable, MPLCONFIGDIR
+    is set to a folder of this user's in the temporary folder (kept, so its font cache is built
+    once; a fresh one if that one is not ours alone). The figures do not depend on it."""
+    given = environ.get("MPLCONFIGDIR")
+    home = os.path.expanduser("~")
+    wanted = [given] if given else [
+        os.path.join(environ.get("XDG_CONFIG_HOME") or os.path.join(home, ".config"), "matplotlib"),
+        os.path.join(environ.get("XDG_CACHE_HOME") or os.path.join(home, ".cache"), "matplotlib")]
+    if all(_writable_dir(d) for d in wanted):
+        return
+    mine = os.path.join(tempfile.gettempdir(), f"ukjax-matplotlib-{os.getuid()}")
+    try:
+        os.mkdir(mine, 0o700)
+    except FileExistsError:
+        pass
+    except OSError:
+        mine = None
+    if mine is not None:
+        try:  # ours alone: a real folder (no link), this user's, no one else may write in it
+            st = os.lstat(mine)
+            ok = (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022
+                  and os.access(mine, os.W_OK))
+        except OSError:
+            ok = False
+        if not ok:
+            mine = None
+    if mine is None:
+        try:
+            mine = tempfile.mkdtemp(prefix="ukjax-matplotlib-")
+        except OSError:
+            return  # no writable temporary folder either: matplotlib says so itself
+    environ["MPLCONFIGDIR"] = mine
+
+
+_quiet_matplotlib_dirs()
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
