@@ -263,3 +263,96 @@ def test_matplotlib_prints_nothing_without_a_writable_cache(tmp_path, case):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and p.stderr == "", p.stderr
     assert (tmp_path / "f.png").stat().st_size > 1000
+
+
+# ---------------------------------------------------------------- chunk temp files (item 4, part)
+
+SPEC = textwrap.dedent("""
+    [sweep]
+    T = 0.2
+    dt = 1e-3
+    [fixed]
+    t_s = 0.1
+    [grid]
+    k_a = [1.0, 2.0]
+    k_b = [0.1, 0.2]
+""")
+#: temporary files of ukjax's exact form for a chunks/ folder's own names (removed on resume)
+OURS = [".chunk_000001.npz.deadbeef.tmp.npz", ".chunk_000003.npz.0123abcd.tmp.npz", ".state.json.89abcdef.tmp"]
+#: near misses: not of that form, or not a chunk name (kept)
+NOT_OURS = [".chunk_000001.npz.tmp", ".chunk_000001.npz.DEADBEEF.tmp.npz", ".chunk_mine.npz.deadbeef.tmp.npz",
+            ".notes.txt.deadbeef.tmp", "chunk_000001.npz.deadbeef.tmp.npz", ".chunk_000001.npz.deadbee.tmp.npz",
+            "notes.txt"]
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    d = tmp_path_factory.mktemp("swept35")
+    spec = d / "spec.toml"
+    spec.write_text(SPEC)
+    out = d / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--chunk", "1", "--devices", "1", "--no-progress"]) == 0
+    return spec, out, dict(np.load(out / "results.npz"))
+
+
+def _plant(chunks, names, data=b"x" * 64):
+    for n in names:
+        (chunks / n).write_bytes(data)
+
+
+def test_resume_removes_our_temporary_chunk_files_and_only_those(swept, tmp_path, capsys):
+    spec, out, ref = swept
+    d = tmp_path / "d"
+    shutil.copytree(out, d)
+    chunks = d / "chunks"
+    os.remove(chunks / "chunk_000003.npz")  # interrupted between a chunk's write and its rename
+    for n in ("results.npz", "results.csv", "meta.json"):
+        os.remove(d / n)
+    _plant(chunks, OURS + NOT_OURS)
+    (chunks / ".chunk_000002.npz.feedface.tmp.npz").mkdir()  # a folder of that name: not a file of ours
+    os.symlink(tmp_path / "elsewhere", chunks / ".chunk_000000.npz.cafebabe.tmp.npz")
+    code, _, err = _main(["sweep", str(spec), "--out", str(d), "--resume", "--chunk", "1", "--devices", "1",
+                          "--no-progress"], capsys)
+    assert code == 0, err
+    assert "3 of 4 chunks already done" in err
+    left = set(os.listdir(chunks))
+    assert not left & set(OURS), left
+    assert set(NOT_OURS) | {".chunk_000002.npz.feedface.tmp.npz", ".chunk_000000.npz.cafebabe.tmp.npz"} <= left
+    for k in ref:
+        if k != "axes":
+            np.testing.assert_array_equal(ref[k], np.load(d / "results.npz")[k], err_msg=k)
+
+
+def test_temporary_chunk_files_stay_in_a_folder_of_another_run(swept, tmp_path, capsys):
+    spec, out, _ = swept
+    d = tmp_path / "d"
+    shutil.copytree(out, d)
+    _plant(d / "chunks", OURS)
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.replace("k_b = [0.1, 0.2]", "k_b = [0.1, 0.3]"))
+    before = _tree(d)
+    for extra in ([], ["--resume"]):
+        code, _, err = _main(["sweep", str(other), "--out", str(d), *extra, "--no-progress"], capsys)
+        assert code == 2
+        _one_error_line(err, "different spec")
+        assert _tree(d) == before
+    # a folder without ukjax's marker is no sweep of ours: nothing there is removed
+    os.remove(d / files.MARK_NAME)
+    before = _tree(d)
+    code, _, err = _main(["sweep", str(spec), "--out", str(d), "--resume", "--no-progress"], capsys)
+    assert code == 2
+    _one_error_line(err)
+    assert _tree(d) == before
+
+
+def test_remove_chunk_temps_keeps_everything_but_our_exact_forms(tmp_path):
+    chunks = tmp_path / "chunks"
+    chunks.mkdir()
+    _plant(chunks, OURS + NOT_OURS)
+    files._remove_chunk_temps(str(chunks))
+    assert sorted(os.listdir(chunks)) == sorted(NOT_OURS)
+    link = tmp_path / "link"
+    os.symlink(chunks, link)
+    _plant(chunks, OURS)
+    files._remove_chunk_temps(str(link))  # a chunks/ that is a link is not followed
+    assert set(OURS) <= set(os.listdir(chunks))

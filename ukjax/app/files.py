@@ -20,6 +20,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import time
 
 import numpy as np
@@ -425,7 +426,8 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
       * empty, or the same run (same command and fingerprint, e.g. a --resume): go on;
       * another run, or files ukjax did not write: ValueError saying why, unless ``overwrite``,
         which removes exactly the files ukjax writes (``owned_files``) and nothing else.
-    Leftover temporary files and staging folders of an interrupted run are removed.
+    Leftover temporary files and staging folders of an interrupted run of this same run are
+    removed (and, for a sweep, the temporary chunk files in its chunks/: _remove_chunk_temps).
     Yields an OutputFolder (``mark``, ``finish``, ``staging``, ``commit``).
 
     Args:
@@ -471,6 +473,8 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
                 if (STAGING_RE.fullmatch(name) and os.path.isdir(p) and not os.path.islink(p)) or \
                         (TEMP_RE.fullmatch(name) and not os.path.isdir(p) and _is_known(name, False, outputs)):
                     shutil.rmtree(p, ignore_errors=True) if os.path.isdir(p) else os.remove(p)
+            if "chunks/" in KNOWN_OUTPUTS.get(cmd, ()):
+                _remove_chunk_temps(os.path.join(out, "chunks"))
         present = [n for n in os.listdir(out) if n not in (LOCK_NAME, MARK_NAME)]
         previous = [n for n in (marker or {}).get("files", []) if isinstance(n, str)] if same else []
         if present and not same:
@@ -486,6 +490,29 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
         yield folder
     finally:
         os.close(fd)  # releases the flock
+
+
+def _remove_chunk_temps(chunks: str) -> None:
+    """Remove the temporary files an interrupted sweep left in its chunks/ folder (a SIGTERM
+    between a chunk's write and its rename): regular files of atomic_path's exact form whose
+    final name is one of the chunk folder's own (KNOWN_OUTPUTS["chunks"]: chunk_NNNNNN.npz,
+    state.json). Called only for a folder whose run marker is this same run; a chunks/ that is
+    a link, or anything else in it, is left alone."""
+    try:
+        if not stat.S_ISDIR(os.lstat(chunks).st_mode):
+            return
+        names = os.listdir(chunks)
+    except OSError:
+        return
+    forms = [re.compile(p) for p in KNOWN_OUTPUTS["chunks"]]
+    for name in names:
+        m = TEMP_RE.fullmatch(name)
+        if not m or not any(rx.fullmatch(m.group("base")) for rx in forms):
+            continue
+        p = os.path.join(chunks, name)
+        with contextlib.suppress(OSError):
+            if stat.S_ISREG(os.lstat(p).st_mode):
+                os.remove(p)
 
 
 def _refusal(out, cmd, marker, present, outputs, other="another configuration") -> str:
