@@ -356,3 +356,65 @@ def test_remove_chunk_temps_keeps_everything_but_our_exact_forms(tmp_path):
     _plant(chunks, OURS)
     files._remove_chunk_temps(str(link))  # a chunks/ that is a link is not followed
     assert set(OURS) <= set(os.listdir(chunks))
+
+
+# ---------------------------------------------------------------- seeds (item 2, part)
+
+RANDOM = textwrap.dedent("""
+    [sweep]
+    T = 0.05
+    dt = 1e-3
+    [fixed]
+    t_s = 0.01
+    [random]
+    n = 2
+    seed = SEED
+    k_a = {uniform = [1.0, 2.0]}
+""")
+
+
+@pytest.mark.parametrize("seed", [str(2 ** 63), str(2 ** 64), "99999999999999999999999", "-1"])
+def test_a_random_seed_outside_0_to_2_63_is_one_line(tmp_path, capsys, seed):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(RANDOM.replace("SEED", seed))
+    out = tmp_path / "out"
+    code, _, err = _main(["sweep", str(spec), "--out", str(out), "--no-progress"], capsys)
+    assert code == 2
+    _one_error_line(err, "[random] seed", "0..2^63-1")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("seed", [0, 2 ** 63 - 1])
+def test_random_seeds_at_the_ends_of_the_range_are_taken(seed):
+    import tomllib
+    spec = core.parse_spec(tomllib.loads(RANDOM.replace("SEED", str(seed))))
+    assert spec.random["seed"] == seed
+    assert app_sweep is not None
+
+
+NOISE = textwrap.dedent("""
+    [sweep]
+    T = 0.05
+    dt = 1e-3
+    [fixed]
+    t_s = 0.01
+    noise_q = 1e-4
+    FIXED
+    [grid]
+    k_a = [1.0, 2.0]
+    GRID
+""")
+
+
+@pytest.mark.parametrize("where,value", [("fixed", str(2 ** 32)), ("fixed", str(2 ** 63)), ("fixed", "-1"),
+                                         ("grid", f"[0, {2 ** 64}]"), ("fixed", "1.5")])
+def test_a_noise_seed_outside_its_range_is_one_line(tmp_path, capsys, where, value):
+    line = f"noise_seed = {value}"
+    text = NOISE.replace("FIXED", line if where == "fixed" else "").replace("GRID", line if where == "grid" else "")
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    out = tmp_path / "out"
+    code, _, err = _main(["sweep", str(spec), "--out", str(out), "--no-progress"], capsys)
+    assert code == 2, err
+    _one_error_line(err, "noise_seed")
+    assert not out.exists()

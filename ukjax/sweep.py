@@ -178,12 +178,20 @@ def _num(x, what, inf_ok=False):
     return float(x)
 
 
-def _int(x, what, lo=1):
+def _int(x, what, lo=1, hi=None):
     if isinstance(x, bool) or not isinstance(x, int):
         raise ValueError(f"{what} must be an integer, got {x!r}")
+    if (lo, hi) == (0, SEED_MAX) and not 0 <= x <= SEED_MAX:
+        raise ValueError(f"{what} must be an integer in 0..2^63-1, got {x}")
     if x < lo:
         raise ValueError(f"{what} must be >= {lo}, got {x}")
+    if hi is not None and x > hi:
+        raise ValueError(f"{what} must be <= {hi}, got {x}")
     return x
+
+
+#: the largest seed a spec may give ([random] seed): seeds are integers in 0..2^63-1
+SEED_MAX = 2 ** 63 - 1
 
 
 def _param_name(name, table):
@@ -585,7 +593,7 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
         if "n" not in rand_t:
             raise ValueError("[random]: needs n (number of samples)")
         n = _int(rand_t["n"], "[random] n")
-        seed = _int(rand_t.get("seed", 0), "[random] seed", lo=0)
+        seed = _int(rand_t.get("seed", 0), "[random] seed", lo=0, hi=SEED_MAX)
         dists = {}
         for k, v in rand_t.items():
             if k in ("n", "seed"):
