@@ -147,8 +147,8 @@ def test_half_step_keeps_a_control_period_whole():
     half = sweep.half_step(cfg)
     assert half.n_steps == 2 * cfg.n_steps and half.steps_per_sample == 2 * cfg.steps_per_sample == 10
     assert half.step == cfg.step / 2 and half.control_period == cfg.control_period
-    odd = sim.Config(T=1.0, dt=0.3)  # the step is T / round(T / dt) = 1/3: dt/2 would give 1/7
-    assert sweep.half_step(odd).n_steps == 2 * odd.n_steps == 6
+    with pytest.raises(ValueError, match="whole multiple of dt"):  # a dt that does not divide T is refused
+        sim.Config(T=1.0, dt=0.3)
 
 
 def test_new_metrics_are_heatmap_metrics_with_units():

@@ -178,7 +178,7 @@ def check_run(cfg: Config, p: Params) -> None:
     t_s = float(p.t_s)
     if not t_s < cfg.n_steps * cfg.step:
         raise ValueError(f"t_s must be smaller than T, got t_s={t_s:g}, T={cfg.n_steps * cfg.step:g}")
-    if cfg.saturation == "smooth" and not math.isfinite(float(p.U_max)):
+    if cfg.saturation == "smooth" and not cfg.voltage_limit and not math.isfinite(float(p.U_max)):
         raise ValueError("saturation 'smooth' needs a voltage limit (set U_max): without one it does nothing")
     noisy = float(p.noise_q) > 0 or float(p.noise_v) > 0
     if noisy and not cfg.sampled:
