@@ -203,9 +203,6 @@ def test_compilation_cache_is_filled_and_changes_no_number(tmp_path):
         assert r.stdout.endswith("t_settle=0.5\n")  # the whole summary line: flushed before the fast exit
         if name == "cold":
             entries = sorted(p.name for p in cache.iterdir())
-            traced = sorted(p.name for p in (cache / "traces").iterdir())
             assert entries, "the first run left nothing in the cache"
-            assert [n for n in traced if n.startswith("rollout-")], traced
     assert sorted(p.name for p in cache.iterdir()) == entries  # the warm run compiled nothing new
-    assert sorted(p.name for p in (cache / "traces").iterdir()) == traced  # and traced nothing new
     assert runs["cold"] == runs["warm"]

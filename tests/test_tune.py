@@ -151,24 +151,6 @@ def test_dt_check_rows_are_the_rollouts_at_dt_and_half_dt():
     assert rep.dt_check == tune.dt_check(cfg, base, rep.params)
 
 
-def test_first_free_runs_its_job_once_in_the_first_thread_that_asks():
-    import threading
-    calls = []
-    job = tune._FirstFree(lambda: calls.append(threading.current_thread().name) or len(calls))
-    t = threading.Thread(target=job.take, name="first")
-    t.start()
-    t.join()
-    job.take()  # the second caller: nothing to do
-    assert calls == ["first"] and job.result == 1
-
-    def boom():
-        raise ValueError("half")
-    failing = tune._FirstFree(boom)
-    with pytest.raises(ValueError, match="half"):
-        failing.take()
-    failing.take()  # taken: not run again
-
-
 def test_reduce_batch_against_numpy():
     J = np.random.default_rng(1).gamma(2.0, size=23)
     k = int(np.ceil(tune.CVAR_FRACTION * 23))
@@ -445,35 +427,6 @@ def test_huge_learning_rate_stays_finite_and_writes_nothing(tmp_path, capsys):
     assert code == 1 and len(err) == 2 and "no gains were written" in err[1], err
     assert "the gradient is not informative here" in err[0] and "--method gradient" in err[0], err
     assert not os.path.exists(os.path.join(out, "gains.json"))
-
-
-def test_alongside_returns_both_results_and_raises_either_error():
-    from ukjax.tune import _alongside
-    import threading
-    seen = []
-    assert _alongside(lambda: seen.append(threading.current_thread().name) or 1, lambda: 2) == (1, 2)
-    assert seen and seen[0].startswith("ukjax-eval")  # the job ran in the second thread
-
-    def boom(msg):
-        def f():
-            raise ValueError(msg)
-        return f
-    with pytest.raises(ValueError, match="job"):
-        _alongside(boom("job"), lambda: 2)
-    with pytest.raises(ValueError, match="main"):
-        _alongside(lambda: 1, boom("main"))
-
-
-def test_alongside_does_not_wait_for_the_job_when_main_fails():
-    import time
-    from ukjax.tune import _alongside
-
-    def main():
-        raise KeyboardInterrupt
-    t0 = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        _alongside(lambda: time.sleep(5), main)
-    assert time.perf_counter() - t0 < 2.5  # Ctrl-C during tuning stops at once
 
 
 def test_remat_steps_keeps_every_step_while_it_fits_and_chunks_beyond():

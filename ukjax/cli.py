@@ -113,11 +113,9 @@ def cache_dir(environ=os.environ) -> str | None:
 
 
 def _configure_cache(jax):
-    """JAX's persistent compilation cache, and ukjax's trace cache in its ``traces/`` folder
-    (ukjax/traces.py): a second run of the same command loads its programs instead of tracing and
-    compiling them (``ukjax tune --steps 30``: 10-12 s on a first run, 5-6 s warm). Both hold
-    programs only, so no number depends on them; a folder that cannot be created or written
-    (a read-only home) means no cache, silently."""
+    """JAX's persistent compilation cache: a second run of the same command loads its compiled
+    programs instead of compiling them. It holds programs only, so no number depends on it; a
+    folder that cannot be created or written (a read-only home) means no cache, silently."""
     d = cache_dir()
     if d is None:
         return
@@ -129,9 +127,6 @@ def _configure_cache(jax):
         return
     jax.config.update("jax_compilation_cache_dir", d)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
-    from . import traces
-    from .app.files import TraceFolder
-    traces.configure(TraceFolder(os.path.join(d, "traces")))
 
 
 def _choice(flag, names, message=None):

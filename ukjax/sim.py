@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import jax.numpy as jnp
 
-from . import control, integrate, loop, traces, xla
+from . import control, integrate, loop, xla
 from . import metrics as M
 from .numerics import computed_once
 from . import trajectory as traj
@@ -372,7 +372,7 @@ def simulate(cfg: Config = Config(), params: Optional[Params] = None, record_eve
         params = default_params(cfg.trajectory)
     check_run(cfg, params)
     cfg = with_hardware(cfg, params)
-    metrics, rec = traces.cached("rollout", functools.partial(_rollout_jit, cfg), cfg)(params)
+    metrics, rec = _rollout_jit(cfg, params)
     metrics = {k: (bool(v) if k in M.FLAG_METRICS else float(v)) for k, v in metrics.items()}
     record = None if rec is None else {k: np.asarray(v) for k, v in rec._asdict().items()}
     return Result(metrics, record)

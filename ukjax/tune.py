@@ -44,7 +44,7 @@ import optax
 
 from .objective import Weights, needed, objective
 from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
-from . import traces, xla
+from . import xla
 from .sim import Config, check_run, rollout, simulate, with_hardware
 
 #: Gains each controller may tune, and the default selection (all but alpha0).
@@ -558,7 +558,6 @@ def train_setup(cfg: Config, base: Params, names: Sequence[str], lr: float = 0.0
     loss = objective_fn(cfg, names, batched, flavour, weights)
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
     step = make_train_step(loss, make_optimizer(lr), mode)
-    step = traces.cached("train_step", step, (cfg, names, flavour, weights, lr, mode, batched))
     mesh = _batch_mesh(n) if batched else None
     if mesh is not None:
         step = _replicated_step(step, mesh)
@@ -573,8 +572,7 @@ def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarr
     benchmarks/RESULTS.md)."""
     theta = jnp.asarray([getattr(p, n) for n in names], jnp.result_type(float))
     cfg = _remat_cfg(cfg, "forward")
-    return np.asarray(traces.cached("objective_jacfwd", _grad_fn(cfg, tuple(names)), (cfg, tuple(names)))(
-        theta, _as_arrays(p)))
+    return np.asarray(_grad_fn(cfg, tuple(names))(theta, _as_arrays(p)))
 
 
 @functools.lru_cache(maxsize=16)
@@ -586,8 +584,7 @@ def _grad_fn(cfg: Config, names: tuple):
 def evaluate_batch(cfg: Config, plants: Params) -> dict:
     """Mean metrics and objective over a plant batch (one jitted vmap); 'diverged' becomes the
     fraction diverged."""
-    fn = traces.cached("evaluate_batch", _eval_fn(cfg), cfg)
-    m = {k: _gather(v) for k, v in fn(_shard_batch(_as_arrays(plants))).items()}
+    m = {k: _gather(v) for k, v in _eval_fn(cfg)(_shard_batch(_as_arrays(plants))).items()}
     return {k: float(np.mean(np.asarray(v, float))) for k, v in m.items()}
 
 
@@ -601,10 +598,7 @@ def _metrics_and_objective(cfg: Config, p: Params) -> dict:
 
 def _eval_fn(cfg: Config):
     if cfg not in _EVAL_CACHE:
-        # never the wide options: tune runs this program twice, and with 512-bit vectors its
-        # compile took 2.1-2.3 s against 1.4-1.8 s for the same run time (64 plants, 20 s)
-        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)),
-                                   wide=False)
+        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
     return _EVAL_CACHE[cfg]
 
 
@@ -658,49 +652,6 @@ def _half_dt_objective(cfg: Config, p: Params) -> float:
 
 def _dt_row_from(J: float, J2: float) -> dict:
     return {"objective": J, "objective_half_dt": J2, "rel_diff": abs(J - J2) / max(abs(J2), 1e-300)}
-
-
-def _alongside(job: Callable, main: Callable):
-    """(job(), main()): job in a second thread while main runs in this one, when this is the only
-    process (so XLA compiles both at once, on two cores, and runs them side by side); else one
-    after the other, job first (across processes every process must issue the same collectives
-    in the same order, which two threads would not). main's exception is raised at once (the job,
-    a daemon thread, is abandoned: Ctrl-C does not wait for it); job's is raised after main
-    returns. The results are those of the two calls made one after the other."""
-    if jax.process_count() > 1:
-        return job(), main()
-    import threading
-    box = {}
-
-    def run():
-        try:
-            box["out"] = job()
-        except BaseException as e:  # handed to the caller below
-            box["err"] = e
-
-    thread = threading.Thread(target=run, name="ukjax-eval", daemon=True)
-    thread.start()
-    out = main()
-    thread.join()
-    if "err" in box:
-        raise box["err"]
-    return box["out"], out
-
-
-class _FirstFree:
-    """A job for whichever of two threads calls take() first; the other's take() returns at once.
-    The thread that runs it holds ``result`` (or raises its exception) before it goes on."""
-
-    def __init__(self, job: Callable):
-        import threading
-        self._job, self._lock, self._taken = job, threading.Lock(), False
-
-    def take(self) -> None:
-        with self._lock:
-            if self._taken:
-                return
-            self._taken = True
-        self.result = self._job()
 
 
 # --- the gradient check and CMA-ES (issue 29) ---
@@ -760,24 +711,6 @@ def population_objective(cfg: Config, names: Sequence[str], batched: bool, flavo
 @functools.lru_cache(maxsize=16)
 def _population_program(cfg: Config, names: tuple, batched: bool, flavour: str, weights: Optional[Weights]):
     return xla.jit(population_objective(cfg, names, batched, flavour, weights))
-
-
-def _on_mesh(pop: Callable, rows: int) -> Callable:
-    """pop with its inputs placed on every device of the mesh its ``rows`` rollouts are spread
-    over (replicated, or as a plant batch already is): a kept trace (traces.cached) is called with
-    committed arrays, and one device's would clash with the program's sharding."""
-    mesh = _batch_mesh(rows)
-    if mesh is None:
-        return pop
-    from jax.sharding import NamedSharding, PartitionSpec
-    rep = NamedSharding(mesh, PartitionSpec())
-
-    def place(v):
-        if isinstance(v, jax.Array) and len(v.devices()) > 1:
-            return v
-        return _put(np.asarray(v), rep)
-
-    return lambda thetas, data: pop(place(thetas), jax.tree.map(place, data))
 
 
 class GradientCheck(NamedTuple):
@@ -1093,15 +1026,10 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     if noise_seeds is not None:
         plants = with_noise_seeds(jax.random.fold_in(key, 4), base, noise_seeds, plants)
 
-    # the start's dt / 2 rollout (a program of its own) goes to whichever thread is free first: on a
-    # first run the tuning's (the evaluation compiles two programs), on later ones the evaluation's
-    half_before = _FirstFree(lambda: _half_dt_objective(cfg, base))
-
-    def start():  # what does not depend on the tuning: done while it runs (_alongside)
+    def start():  # what does not depend on the tuning
         held_out = sample_plants(key, base, N_HELD_OUT, dist, fold=1)
         ev = evaluate(cfg, base, held_out)
         grad_base = None if plants is None else objective_gradient(cfg, base, names)
-        half_before.take()
         return held_out, ev, grad_base
 
     def main():
@@ -1114,9 +1042,6 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
             check, chosen, reason = None, "gradient", "several processes: the gradient (no gradient check)"
         else:
             pop = _population_program(cfg, names, plants is not None, flavour, None)
-            # its trace kept between runs, as the train step's (a warm `tune` then only loads it)
-            pop = _on_mesh(traces.cached("population_objective", pop, (cfg, names, plants is not None, flavour, None)),
-                           n * (CHECK_DIRECTIONS + 1))
             check = gradient_check(pop, u0, first[3], data, check_step(lr, len(names)),
                                    jax.random.fold_in(key, 2), n)
             chosen, reason = choose_method(method, check)
@@ -1127,11 +1052,11 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
             res = cmaes(cfg, base, names, steps, population, box, plants, flavour, seed=seed,
                         start=(check.objective, check.left_out, np.asarray(first[3])), progress=progress)
             budget = population * n * steps
-        half_before.take()
         return res, chosen, reason, check, budget
 
-    (held_out, before, grad_base), (res, chosen, reason, check, budget) = _alongside(start, main)
-    dt_before = _dt_row_from(before.nominal["objective"], half_before.result)
+    held_out, before, grad_base = start()
+    res, chosen, reason, check, budget = main()
+    dt_before = _dt_row_from(before.nominal["objective"], _half_dt_objective(cfg, base))
     if res.best_step == 0:
         p_after = base  # exactly the starting point (no exp(log(x)) round trip)
     else:

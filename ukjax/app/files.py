@@ -126,31 +126,6 @@ def atomic_path(path: str, suffix: str = ""):
             os.remove(tmp)
 
 
-class TraceFolder:
-    """The trace cache's store (ukjax.traces.Store): one file per kept trace in ``folder``,
-    written whole or not at all (atomic_path); a file that cannot be read or written is no error
-    (the trace is then made afresh)."""
-
-    def __init__(self, folder: str):
-        self.folder = folder
-
-    def read(self, name: str):
-        try:
-            with open(os.path.join(self.folder, name), "rb") as f:
-                return f.read()
-        except OSError:
-            return None
-
-    def write(self, name: str, data: bytes) -> None:
-        try:
-            os.makedirs(self.folder, exist_ok=True)
-            with atomic_path(os.path.join(self.folder, name)) as tmp:
-                with open(tmp, "wb") as f:
-                    f.write(data)
-        except OSError:
-            pass
-
-
 def write_text(path: str, text: str) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
