@@ -135,3 +135,49 @@ def test_the_walker_sees_what_it_should():
     assert "print" in _calls(MODULES["ukjax.app.messages"], {"print"})
     assert "ukjax.params" in _imports("ukjax.sim", MODULES["ukjax.sim"])[1]
     assert "ukjax.app.files" in _imports("ukjax.app.report", MODULES["ukjax.app.report"])[1]
+
+
+#: the one environment write the core makes: xla.apply's XLA_FLAGS, before JAX starts (documented)
+ENV_WRITERS = {"ukjax.xla"}
+
+
+def _env_writes(tree) -> bool:
+    """Whether the module assigns into an environment mapping (os.environ[...] = / environ[...] =),
+    updates or deletes one, or calls os.putenv / os.unsetenv."""
+    for n in _walk(tree):
+        if isinstance(n, (ast.Assign, ast.AugAssign, ast.Delete)):
+            targets = n.targets if isinstance(n, (ast.Assign, ast.Delete)) else [n.target]
+            for t in targets:
+                if isinstance(t, ast.Subscript) and "environ" in ast.unparse(t.value):
+                    return True
+        if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute):
+            owner = ast.unparse(n.func.value)
+            if "environ" in owner and n.func.attr in ("update", "setdefault", "pop", "clear", "__setitem__"):
+                return True
+            if owner == "os" and n.func.attr in ("putenv", "unsetenv"):
+                return True
+    return False
+
+
+def test_the_core_does_no_io_threads_or_environment_writes():
+    """Issue 30: no file I/O (open, Path reads and writes), pickle, ctypes, threads or processes
+    in the core, and no environment write but xla.apply's XLA_FLAGS."""
+    bad = {}
+    for m, t in MODULES.items():
+        if _is_shell(m):
+            continue
+        ext, _ = _imports(m, t)
+        found = ext & {"pickle", "ctypes", "threading", "concurrent", "multiprocessing", "subprocess", "shelve",
+                       "marshal", "socket"}
+        found |= _calls(t, {"open", "exec", "eval"})
+        found |= {f".{n.attr}" for n in _walk(t) if isinstance(n, ast.Attribute)
+                  and n.attr in ("read_bytes", "read_text", "write_bytes", "write_text", "open")
+                  and not (isinstance(n.value, ast.Name) and n.value.id in ("jnp", "np", "jax"))}
+        if _env_writes(t) and m not in ENV_WRITERS:
+            found.add("environment write")
+        if found:
+            bad[m] = sorted(found)
+    assert not bad, bad
+    # and the checks can fail: xla.apply writes XLA_FLAGS, the shell reads files
+    assert _env_writes(MODULES["ukjax.xla"])
+    assert "open" in _calls(MODULES["ukjax.app.files"], {"open"})
