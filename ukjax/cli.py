@@ -372,8 +372,8 @@ def entry():
     """The ``ukjax`` command: main(), then leave without the interpreter's teardown.
 
     Every output is written, renamed into place and closed by the time main() returns; what is
-    left is tearing down JAX's runtime and the interpreter's modules, about 1 s after a tune
-    (measured: 7.6-7.9 s against 8.9 s for the whole ``tune --steps 30``). Standard output and
+    left is tearing down JAX's runtime and the interpreter's modules, about 1 s after a tune.
+    Standard output and
     error are flushed first; a process of a jax.distributed run, or one whose streams cannot
     be flushed (a closed pipe), exits the usual way.
     """

@@ -145,9 +145,7 @@ def computed_once(values: tuple, like) -> tuple:
     (it is expanded before fusion). A division is "expensive" to XLA, so it is never duplicated:
     each value is divided by an exact 1 that XLA cannot fold (like * 0 + 1, with ``like`` finite
     wherever the values are; elsewhere both are NaN already). x / 1 = x, so no number changes.
-    Measured on the batch runner (B = 1024, float64, one device, in-process A/B): the
-    continuous loop's grid-point voltages 12-19% faster, the limited loop 12%, the noisy
-    sampled loop 23%; the held-voltage plant's per-stage sin/cos 30% slower (not used there).
+    Where it pays and by how much: ukjax/xla.py's header (3).
     """
     one = like * 0.0 + 1.0
     return tuple(v / one for v in values)
