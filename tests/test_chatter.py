@@ -103,3 +103,18 @@ def test_simulate_warns_once_for_a_lost_run_and_never_for_a_normal_one(tmp_path,
     assert len(err) == 1 and "left the path" in err[0] and "--anti-windup freeze" in err[0]
     m = json.load(open(tmp_path / "lost" / "metrics.json"))
     assert m["lost"] is True and m["diverged"] is False
+
+
+@pytest.mark.parametrize("name", ["circle_arc_24V_tc5ms", "circle_arc_24V_tc1ms", "circle_pid_24V_tc5ms"])
+def test_the_shipped_tuned_gains_do_not_chatter(name):
+    """Issue 29: the gains ukjax ships for 24 V hardware (tuned by CMA-ES on the J with its U_tv
+    term) keep the motor's voltage smooth on the nominal plant, over the run they were tuned on."""
+    from ukjax import specs
+    from ukjax.app import common
+    path = specs.gains_file(name)
+    ctrl, values = common.read_gains(path)
+    hw = common.resolve_hardware(path)
+    cfg = sim.Config(controller=ctrl, T=20.0, dt=1e-3, **hw)
+    m = sim.simulate(cfg, default_params("circle", **values)).metrics
+    assert m["hardware"] and not m["chattering"] and not m["lost"] and not m["diverged"]
+    assert m["U_tv"] * hw["control_period"] < M.CHATTER_FRACTION * max(m["U_peak_ss"], M.CHATTER_FLOOR_V)
