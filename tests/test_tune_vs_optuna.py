@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("optuna")
+pytest.importorskip("cmaes")  # CmaEsSampler needs it; optuna does not install it
 
 from ukjax import default_params, objective, simulate  # noqa: E402
 from ukjax.sim import Config  # noqa: E402
