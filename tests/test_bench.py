@@ -179,8 +179,9 @@ def test_ukjax_worker_gets_its_device_count_and_precision():
     from ukjax import tune
     from ukjax.bench.runner import GRAD_PARAMS
     p0 = default_params("circle")
-    cfg = tune._remat_cfg(Config(T=0.05, dt=1e-3), "reverse", 4)
-    loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=True)
+    cfg = Config(T=0.05, dt=1e-3)
+    assert g["remat_every"] == tune.remat_for(cfg, "reverse", 4) == 50  # tune's choice, as the worker ran it
+    loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=True, remat_every=50)
     plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(0), p0, 4))
     (J, _), dJ = jax.value_and_grad(loss, has_aux=True)(jnp.asarray([getattr(p0, k) for k in GRAD_PARAMS]), plants)
     np.testing.assert_allclose(g["value"], float(J), rtol=1e-12)

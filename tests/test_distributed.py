@@ -99,13 +99,14 @@ from ukjax import tune
 from ukjax.params import default_params
 from ukjax.sim import Config
 assert jax.process_count() == 2 and jax.device_count() == 2
-res = tune.tune(*TUNE_ARGS)
+res = tune.tune(*TUNE_ARGS, **TUNE_KW)
 if jax.process_index() == 0:
     json.dump({"theta": res.theta.tolist(), "objective": res.history.objective.tolist()}, open(sys.argv[1], "w"))
 """
-TUNE_ARGS = """(Config(trajectory="circle", controller="pid", T=0.2, dt=1e-3, remat_every=20),
+TUNE_ARGS = """(Config(trajectory="circle", controller="pid", T=0.2, dt=1e-3),
  default_params("circle", t_s=0.1), tune.DEFAULT_TUNED["pid"], 2, 0.05,
  tune.sample_plants(jax.random.PRNGKey(5), default_params("circle", t_s=0.1), 2), "mean")"""
+TUNE_KW = "dict(remat_every=20)"  # reverse mode's checkpoints: chunks of 20 steps
 
 
 def test_two_processes_match_one_sweep_and_robust_tune(tmp_path):
@@ -113,7 +114,7 @@ def test_two_processes_match_one_sweep_and_robust_tune(tmp_path):
     spec.write_text(SPEC)
     two = str(tmp_path / "two")
     driver = tmp_path / "driver.py"
-    driver.write_text(DRIVER.replace("TUNE_ARGS", TUNE_ARGS))
+    driver.write_text(DRIVER.replace("TUNE_ARGS", TUNE_ARGS).replace("TUNE_KW", TUNE_KW))
     port = _free_port()
     procs = [subprocess.Popen([sys.executable, str(driver), str(tmp_path / "tune2.json"), "sweep", str(spec),
                                "--out", two, "--chunk", "2", "--no-progress", "--devices", "1", "--distributed",
@@ -146,7 +147,7 @@ def test_two_processes_match_one_sweep_and_robust_tune(tmp_path):
     from ukjax import tune
     from ukjax.params import default_params
     from ukjax.sim import Config
-    ref = tune.tune(*eval(TUNE_ARGS))
+    ref = tune.tune(*eval(TUNE_ARGS), **eval(TUNE_KW))
     two_t = json.load(open(tmp_path / "tune2.json"))
     np.testing.assert_allclose(two_t["theta"], ref.theta, rtol=1e-12, atol=0)
     np.testing.assert_allclose(two_t["objective"], ref.history.objective, rtol=1e-12, atol=0)

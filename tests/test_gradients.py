@@ -15,20 +15,21 @@ from ukjax.trajectory import get as get_constraint
 from ukjax.trajectory import second_order
 
 
-def _grad_and_cd(cfg, p0, names, rel=1e-4):
-    """(reverse-mode gradient, central differences) of the objective w.r.t. ``names`` at p0.
+def _grad_and_cd(cfg, p0, names, remat_every, rel=1e-4):
+    """(reverse-mode gradient, central differences) of the objective w.r.t. ``names`` at p0, the
+    gradient through rollouts checkpointed every ``remat_every`` steps (sim.rollout's).
 
     rel = 1e-4: the O(h^2) truncation error is about 1e-8 relative, while smaller steps run into
     the roundoff noise of J over thousands of RK4 steps (measured on the square: eps derivative
     off by 6e-5 at rel = 1e-5, 2e-3 at 1e-6).
     """
     names = tuple(names)
-    loss = tune.objective_fn(cfg, names, batched=False)
+    loss = tune.objective_fn(cfg, names, batched=False, remat_every=remat_every)
     theta = jnp.asarray([getattr(p0, n) for n in names])
     g = np.asarray(xla.jit(jax.grad(lambda th, p: loss(th, p)[0]))(theta, tune._as_arrays(p0)))
     # forward rollouts of every +-h perturbation in one vmapped call (no checkpointing: the
     # values do not depend on it)
-    fcfg = Config(trajectory=cfg.trajectory, controller=cfg.controller, T=cfg.T, dt=cfg.dt)
+    fcfg = cfg
     h = rel * np.abs(np.asarray(theta))
     pert = np.repeat(np.asarray(theta)[None], 2 * len(names), axis=0)
     for i in range(len(names)):
@@ -55,9 +56,9 @@ def test_reverse_mode_matches_central_differences(controller, trajectory):
     names = ARC_GAINS if controller == "arc" else PID_GAINS
     dt = 1e-3 if trajectory == "circle" else 5e-4
     cfg = Config(trajectory=trajectory, controller=controller, T=2.0 if trajectory == "circle" else 1.0,
-                 dt=dt, remat_every=128)
+                 dt=dt)
     p0 = default_params(trajectory, t_s=0.5 if trajectory == "square" else 1.0)
-    g, cd = _grad_and_cd(cfg, p0, names)
+    g, cd = _grad_and_cd(cfg, p0, names, remat_every=128)
     assert np.all(np.abs(cd) > 1e-6)  # every gain moves J: the comparison is not 0 == 0
     _check(g, cd, names)
 
@@ -69,10 +70,10 @@ def test_finite_and_correct_at_zero_error():
     gains: both the gradient and the central differences must be ~0 (roundoff). PID has no
     feedforward: test_pid_correct_at_zero_error (slow)."""
     p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0, t_s=0.2)
-    cfg = Config(T=0.5, remat_every=100)
+    cfg = Config(T=0.5)
     m, _ = xla.jit(rollout, static_argnums=0)(cfg, p0)
     assert float(m["e_rms"]) < 1e-10  # roundoff only
-    g, cd = _grad_and_cd(cfg, p0, ARC_GAINS)
+    g, cd = _grad_and_cd(cfg, p0, ARC_GAINS, remat_every=100)
     _check(g, cd, ARC_GAINS, atol=1e-4)
     assert np.max(np.abs(g)) < 1e-4
 
@@ -82,7 +83,7 @@ def test_pid_correct_at_zero_error():
     """The start of test_finite_and_correct_at_zero_error, for PID: it has no feedforward, its
     error grows at once and its gradients match central differences closely."""
     p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0, t_s=0.2)
-    gp, cdp = _grad_and_cd(Config(T=0.5, controller="pid", remat_every=100), p0, PID_GAINS)
+    gp, cdp = _grad_and_cd(Config(T=0.5, controller="pid"), p0, PID_GAINS, remat_every=100)
     assert np.min(np.abs(cdp)) > 1e-3
     _check(gp, cdp, PID_GAINS)
 
@@ -107,7 +108,7 @@ def test_gradient_across_the_eps_boundary_layer():
     there (central differences converge slowly: 3e-3 at h = 1e-3, 6e-4 at h = 1e-4, measured), so
     its tolerance is looser."""
     eps = np.array([3e-4, 3e-3, 2e-2])
-    cfg = Config(T=1.0, remat_every=200)
+    cfg = Config(T=1.0)
     base = default_params("circle", t_s=0.5)
     rec_cfg = Config(T=1.0, record_every=25)
     run = xla.jit(jax.vmap(lambda e: rollout(rec_cfg, base._replace(eps=e))[1]))
@@ -117,7 +118,7 @@ def test_gradient_across_the_eps_boundary_layer():
         s = _sigma_norm(cfg, base._replace(eps=float(e)), rec)
         assert s[0] > e and s[-1] < e, (e, s[0], s[-1])
     names = ARC_GAINS
-    loss = tune.objective_fn(cfg, names, batched=False)
+    loss = tune.objective_fn(cfg, names, batched=False, remat_every=200)
     thetas = np.array([[e if n == "eps" else getattr(base, n) for n in names] for e in eps])
     grad = xla.jit(jax.vmap(jax.grad(lambda th: loss(th, tune._as_arrays(base))[0])))
     g = np.asarray(grad(jnp.asarray(thetas)))
@@ -133,12 +134,13 @@ def test_gradient_across_the_eps_boundary_layer():
 
 def test_forward_mode_train_step_equals_reverse_mode():
     """`--grad forward` and reverse mode (the default) give the same log-space gradient, each
-    under the Config tune runs it with (tune._remat_cfg)."""
+    under the checkpoints tune runs it with (tune.remat_for)."""
     cfg = Config(T=0.5)
     p0 = default_params("circle", t_s=0.2)
     u = jnp.log(jnp.asarray([getattr(p0, n) for n in ARC_GAINS]))
     opt = tune.make_optimizer(0.05)
-    out = {m: tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, m), ARC_GAINS, batched=False), opt, m)(
+    out = {m: tune.make_train_step(tune.objective_fn(cfg, ARC_GAINS, batched=False,
+                                               remat_every=tune.remat_for(cfg, m)), opt, m)(
         u, opt.init(u), tune._as_arrays(p0)) for m in tune.GRAD_MODES}
     np.testing.assert_allclose(np.asarray(out["forward"][3]), np.asarray(out["reverse"][3]), rtol=1e-9)
     assert float(out["forward"][2]) == pytest.approx(float(out["reverse"][2]), rel=1e-13)
@@ -150,18 +152,18 @@ def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
     t = 0.01 s and 0.05 s (measured) and the rollout is flagged diverged. The mean loss and its
     reverse-mode gradient equal the mean of the other two plants' own (one-plant programs, a
     loop), the gradient is finite, and the aux counts it. (The other flavours mask the same way: test_tune's reduce_batch tests.)"""
-    cfg = Config(T=0.3, remat_every=100)
+    cfg = Config(T=0.3)
     base = default_params("circle", t_s=0.1)
     plants = tune._as_arrays(tune.sample_plants(jax.random.PRNGKey(4), base, 3))
     plants = plants._replace(x0=plants.x0.at[1].set(30.0))
     names = ("k_c", "k_a", "Omega", "eps")
     theta = jnp.asarray([getattr(base, n) for n in names])
-    vg = xla.jit(jax.value_and_grad(tune.objective_fn(cfg, names, batched=True), has_aux=True))
+    vg = xla.jit(jax.value_and_grad(tune.objective_fn(cfg, names, batched=True, remat_every=100), has_aux=True))
     (v3, n3), g3 = vg(theta, plants)
     assert int(n3) == 1  # the runaway diverged
     assert np.all(np.isfinite(np.asarray(g3)))
     # the mean over the two others, each taken alone (a loop of one-plant programs)
-    one = xla.jit(jax.value_and_grad(lambda th, p: tune.objective_fn(cfg, names, batched=False)(th, p)[0]))
+    one = xla.jit(jax.value_and_grad(lambda th, p: tune.objective_fn(cfg, names, batched=False, remat_every=100)(th, p)[0]))
     per = [one(theta, tune._as_arrays(base._replace(**{f: float(getattr(plants, f)[i]) for f in tune.SAMPLED})))
            for i in (0, 2)]
     assert float(v3) == pytest.approx(np.mean([float(v) for v, _ in per]), rel=1e-12)
@@ -185,7 +187,7 @@ def test_reverse_mode_is_the_same_gradient_whatever_the_checkpoints(hardware):
     pp = tune._as_arrays(p0)
 
     def grad(remat, mode):
-        loss = tune.objective_fn(Config(remat_every=remat, **kw), names, batched=False)
+        loss = tune.objective_fn(Config(**kw), names, batched=False, remat_every=remat)
         f = (jax.grad if mode == "reverse" else jax.jacfwd)(lambda th: loss(th, pp)[0])
         return np.asarray(xla.jit(f)(theta))
     ref = grad(0, "forward")

@@ -129,12 +129,12 @@ def test_smooth_saturation_is_a_close_differentiable_clip():
 def test_sampled_gradients_match_central_differences(controller, names):
     """d J / d(gains, U_max) through the sampled, saturated, delayed loop (smooth saturation)."""
     cfg = Config(T=0.6, control_period=2e-3, delay=1, saturation="smooth", voltage_limit=True,
-                 controller=controller, remat_every=100)
+                 controller=controller)
     p0 = default_params("circle", U_max=40.0, t_s=0.3)
     x0 = jnp.array([getattr(p0, n) for n in names])
 
     def J(x):
-        m, _ = rollout(cfg, p0._replace(**{n: x[i] for i, n in enumerate(names)}))
+        m, _ = rollout(cfg, p0._replace(**{n: x[i] for i, n in enumerate(names)}), remat_every=100)
         return objective(m)
 
     g = np.asarray(xla.jit(jax.grad(J))(x0))

@@ -101,7 +101,7 @@ def test_tune_gradient_equals_the_full_rollout_gradient(mode):
     """tune.objective_fn keeps only needed(w); its gradient is that of the loss over the full
     rollout (the dropped metrics carry no cotangent into J). Central differences of the lean
     loss are checked in test_gradients.py."""
-    cfg = tune._remat_cfg(Config(T=1.0), mode)
+    cfg = Config(T=1.0)
     names = tune.DEFAULT_TUNED["arc"]
     p0 = default_params("circle", t_s=0.5)
     theta = jnp.asarray([float(getattr(p0, n)) for n in names])
@@ -109,7 +109,7 @@ def test_tune_gradient_equals_the_full_rollout_gradient(mode):
     diff = jax.grad if mode == "reverse" else jax.jacfwd
     g = {}
     for full in (False, True):
-        loss = tune.objective_fn(cfg, names, batched=False, full_metrics=full)
+        loss = tune.objective_fn(cfg, names, batched=False, full_metrics=full, remat_every=tune.remat_for(cfg, mode))
         g[full] = np.asarray(xla.jit(diff(lambda th, p: loss(th, p)[0]))(theta, data))
     assert np.all(np.isfinite(g[False])) and np.all(g[False] != 0)
     # the full rollout also carries U_tv's accumulator (a zero cotangent here: no hardware), which

@@ -111,11 +111,11 @@ def test_gradients_match_central_differences():
 def test_reverse_mode_finite_at_zero_error():
     """Start exactly on the path with no uncertainty: Upsilon = 0, e = 0; gradients stay finite."""
     p0 = default_params("circle", dm=0.0, x0=1.0, y0=1.0, vx0=0.5, vy0=0.0, omega0=0.0)
-    cfg = Config(T=0.5, remat_every=100)
+    cfg = Config(T=0.5)
 
     def loss(gains):
         p = p0._replace(k_c=gains[0], eps=gains[1], k_a=gains[2], k_b=gains[3], lam=gains[4])
-        m, _ = rollout(cfg, p)
+        m, _ = rollout(cfg, p, remat_every=100)
         return objective(m) + m["e_max"] + m["e_ss_rms"]
 
     g = xla.jit(jax.grad(loss))(jnp.array([8.0, 1e-3, 2.0, 0.1, 4.0]))
@@ -127,12 +127,13 @@ def test_reverse_mode_finite_at_zero_error():
 def test_remat_and_record_do_not_change_results():
     p = default_params("square")
     base = _metrics(Config(trajectory="square", T=1.05), p)
-    for cfg in (Config(trajectory="square", T=1.05, remat_every=100),
-                Config(trajectory="square", T=1.05, record_every=100),
-                Config(trajectory="square", T=1.05, record_every=40, remat_every=40)):
-        other = _metrics(cfg, p)
+    remat = xla.jit(rollout, static_argnums=0, static_argnames="remat_every")
+    for cfg, R in ((Config(trajectory="square", T=1.05), 100),
+                   (Config(trajectory="square", T=1.05, record_every=100), 0),
+                   (Config(trajectory="square", T=1.05, record_every=40), 40)):
+        other = {k: float(v) for k, v in remat(cfg, p, remat_every=R)[0].items()}
         for k in KEYS:
-            np.testing.assert_allclose(other[k], base[k], rtol=1e-12, err_msg=f"{cfg} {k}")
+            np.testing.assert_allclose(other[k], base[k], rtol=1e-12, err_msg=f"{cfg} remat_every={R} {k}")
 
 
 def test_bad_config():
@@ -141,6 +142,16 @@ def test_bad_config():
                     (dict(gamma="eq49"), "unknown gamma"), (dict(dt=float("nan")), "dt must")]:
         with pytest.raises(ValueError, match=msg):
             Config(**kw)
+
+
+def test_remat_every_is_rollouts_keyword_not_the_configs():
+    """Reverse mode's checkpoints are an argument of the rollout (an int >= 0), not a Config field."""
+    p = default_params("circle")
+    for bad in (-1, True, 2.0, None):
+        with pytest.raises(ValueError, match="remat_every must be an integer >= 0"):
+            rollout(Config(T=0.1), p, remat_every=bad)
+    with pytest.raises(TypeError):
+        Config(T=0.1, remat_every=10)
 
 
 @pytest.mark.parametrize("name", ["circle", "square"])

@@ -452,11 +452,17 @@ def test_remat_steps_keeps_every_step_while_it_fits_and_chunks_beyond():
     assert odd.n_steps == 19997 and tune.remat_steps(odd, 10 ** 4) == 142
     delayed = Config(T=20.0, control_period=2e-3, delay=3)
     assert tune.remat_bytes(delayed, 1) == n * (tune.CARRY_BYTES + 3 * tune.DELAY_BYTES)
-    # tune's Config for each mode
-    assert tune._remat_cfg(cfg, "reverse", 256).remat_every == R
-    assert tune._remat_cfg(cfg, "reverse", 1).remat_every == n
-    assert tune._remat_cfg(cfg, "forward", 256).remat_every == 0
-    assert tune._remat_cfg(Config(T=20.0, remat_every=40), "reverse", 256).remat_every == 40  # the caller's
+    # tune's checkpoints for each mode (None: tune's choice; forward mode runs none)
+    assert tune.remat_for(cfg, "reverse", 256) == R
+    assert tune.remat_for(cfg, "reverse", 1) == n
+    assert tune.remat_for(cfg, "forward", 256) == 0 == tune.remat_for(cfg, "forward", 256, 40)
+    assert tune.remat_for(cfg, "reverse", 256, 40) == 40  # the caller's
+    assert tune.remat_for(cfg, "reverse", 256, 0) == 0  # none: every residual kept
+    for bad in (-1, True, 2.0):
+        with pytest.raises(ValueError, match="remat_every must be None"):
+            tune.remat_for(cfg, "reverse", 1, bad)
+    with pytest.raises(ValueError, match="unknown gradient mode"):
+        tune.remat_for(cfg, "sideways", 1)
 
 
 @pytest.mark.parametrize("controller", ["arc", "pid"])
@@ -493,14 +499,14 @@ def test_reverse_mode_keeps_at_most_carry_bytes_per_step():
     p = tune._as_arrays(default_params("circle", t_s=0.1))
 
     def temp(T, remat=None):
-        cfg = tune._remat_cfg(Config(T=T, remat_every=remat or 0), "reverse", 1)
-        loss = tune.objective_fn(cfg, names, batched=False)
+        cfg = Config(T=T)
+        loss = tune.objective_fn(cfg, names, batched=False, remat_every=tune.remat_for(cfg, "reverse", 1, remat))
         compiled = jax.jit(jax.grad(lambda th: loss(th, p)[0])).lower(jnp.asarray([8.0, 2.0])).compile()
         m = compiled.memory_analysis()
         if m is None or not hasattr(m, "temp_size_in_bytes"):
             pytest.skip("this jaxlib has no memory analysis")
         return m.temp_size_in_bytes
-    assert tune._remat_cfg(Config(T=1.0), "reverse", 1).remat_every == 1000  # every step alone
+    assert tune.remat_for(Config(T=1.0), "reverse", 1) == 1000  # every step alone
     per_step = (temp(1.0) - temp(0.5)) / 500
     assert 0 < per_step <= tune.CARRY_BYTES, per_step
     # inside checkpointed chunks too: a chunk of 100 steps keeps 50 more carries than one of 50

@@ -44,9 +44,6 @@ class Config:
         the step is T / round(T / dt)); None means the trajectory's default (params.default_dt),
         resolved at construction.
       record_every: store the state every this many steps for plots (0: store nothing).
-      remat_every: reverse mode's checkpoints (0: none): every step, and chunks of this many
-        steps when shorter than the horizon (integrate.solve; tune.remat_steps picks it from the
-        memory it takes). With it, the parameters' spread zero has no tangent (see rollout).
       max_state: a rollout whose |q|, |q_dot| or alpha exceeds this (or is not finite) is
         flagged ``diverged`` and frozen, so its metrics stay finite.
       control_period: Tc [s] of sampled-data control (zero-order hold of the voltages); 0 is
@@ -68,7 +65,6 @@ class Config:
     T: float = 20.0
     dt: Optional[float] = None
     record_every: int = 0
-    remat_every: int = 0
     max_state: float = 1e6
     control_period: float = 0.0
     delay: int = 0
@@ -97,10 +93,7 @@ class Config:
         if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
             raise ValueError(f"T must be a whole multiple of dt, got T={self.T:g}, dt={self.dt:g} "
                              f"({steps:.6g} steps); try dt = {self.T / max(1, round(steps)):.6g}")
-        for name in ("record_every", "remat_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+        _check_count("record_every", self.record_every)
         if self.controller == "pid" and con.path is None:
             raise ValueError("the PID baseline needs a trajectory with a desired path")
         if self.saturation not in SATURATIONS:
@@ -206,7 +199,12 @@ class Record(NamedTuple):
     x_d: jax.Array
 
 
-def rollout(cfg: Config, p: Params, index=0):
+def _check_count(name: str, v) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+
+
+def rollout(cfg: Config, p: Params, index=0, *, remat_every: int = 0):
     """Simulate one closed-loop rollout and return (metrics, record).
 
     The stages (loop.py) make the vector field; RK4 (integrate.py) calls it; the Table-2
@@ -217,11 +215,19 @@ def rollout(cfg: Config, p: Params, index=0):
       cfg: static Config.
       p: Params (floats or 0-d arrays; the dtype follows jax_enable_x64).
       index: the rollout's global index (keys its measurement noise; batch.py passes the row).
+      remat_every: reverse mode's checkpoints, a Python int >= 0 (0: none, the plain loop, what
+        forward rollouts and forward mode run): with R > 0 every step is checkpointed
+        (jax.checkpoint), and chunks of R steps too when R is shorter than the horizon
+        (integrate.solve / solve_sampled; tune.remat_for picks it from the memory it takes).
+        With R > 0 the parameters' spread zero is also cut from differentiation (stop_gradient:
+        its tangent is zero anyway). Neither changes the values (bit for bit) or the gradient
+        (to roundoff); only what reverse mode stores and recomputes.
     Returns:
       metrics: dict of 0-d arrays, keys METRIC_NAMES, or cfg.metrics and 'diverged' ('diverged'
         from the result code; the objective is computed from them outside the rollout: objective.objective).
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
+    _check_count("remat_every", remat_every)
     p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
     zero = _spread_zero(p, index)
     # reverse mode (remat_every > 0): the zero has no tangent, so only the differentiated fields carry
@@ -229,7 +235,7 @@ def rollout(cfg: Config, p: Params, index=0):
     # one nominal reverse-mode step 35 -> 25 ms, B = 256 1.4x faster; benchmarks/RESULTS.md). Forward
     # mode (jacfwd) keeps it: there every field's tangent batched over the gains fuses better
     # (measured: 22 -> 35 ms with it stopped), as _spread_zero says of vmap.
-    spread = jax.lax.stop_gradient(zero) if cfg.remat_every else zero
+    spread = jax.lax.stop_gradient(zero) if remat_every else zero
     p = Params(*(v + spread for v in p))
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
         raise ValueError("record_every must be smaller than the number of steps")
@@ -251,7 +257,7 @@ def rollout(cfg: Config, p: Params, index=0):
         metrics, code, recs = integrate.solve_sampled(
             at_sample, hold_field, grid_point, y0._replace(ctrl=()), y0.ctrl, cfg.n_samples,
             cfg.steps_per_sample, cfg.step, observer, delay=cfg.delay, max_state=cfg.max_state,
-            record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
+            record=record, record_every=cfg.record_every, remat_every=remat_every,
             compensate=compensate)
     else:
         field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup)
@@ -263,7 +269,7 @@ def rollout(cfg: Config, p: Params, index=0):
 
         metrics, code, recs = integrate.solve(
             field, y0, cfg.n_steps, cfg.step, observer, max_state=cfg.max_state,
-            record=record, record_every=cfg.record_every, remat_every=cfg.remat_every,
+            record=record, record_every=cfg.record_every, remat_every=remat_every,
             compensate=compensate)
     metrics["diverged"] = code == integrate.RESULTS.diverged
     # the voltage-activity term of J counts on hardware: a finite limit (per rollout) or sampled control

@@ -283,7 +283,8 @@ def with_gains(p: Params, names: Sequence[str], theta) -> Params:
 
 
 def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str = "mean",
-                 weights: Optional[Weights] = None, full_metrics: bool = False) -> Callable:
+                 weights: Optional[Weights] = None, full_metrics: bool = False, *,
+                 remat_every: int = 0) -> Callable:
     """The tuning loss (theta, plants) -> (J, number of rollouts left out), theta in natural units.
 
     batched=False: plants is one Params (the nominal plant); True: a batch from sample_plants,
@@ -291,10 +292,12 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
     finite, is left out (the nominal plant alone: the loss is NaN). weights: None for the default
     objective (what simulate reports), else objective.objective(metrics, weights). The rollouts
     compute only the metrics J reads (objective.needed), unless full_metrics (every metric, as
-    simulate and sweeps run them: the same J, for comparisons).
+    simulate and sweeps run them: the same J, for comparisons). remat_every: the rollouts'
+    checkpoints for reverse mode (sim.rollout's; 0: none, the plain loop; tune's choice for a
+    mode and a batch is remat_for).
     """
     names = tuple(names)
-    one = _rollout_objective(cfg, weights, full_metrics)
+    one = _rollout_objective(cfg, weights, full_metrics, remat_every)
 
     def loss(theta, plants):
         if not batched:
@@ -316,7 +319,8 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
     return loss
 
 
-def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metrics: bool = False) -> Callable:
+def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metrics: bool = False,
+                       remat_every: int = 0) -> Callable:
     """p -> (J, kept) of one rollout: J = objective(metrics, weights); kept: not flagged diverged
     and J finite (objective_fn)."""
     w = Weights() if weights is None else weights
@@ -325,7 +329,7 @@ def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metr
     cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
 
     def one(p):
-        m, _ = rollout(cfg, p)
+        m, _ = rollout(cfg, p, remat_every=remat_every)
         J = objective(m, w)
         return J, ~m["diverged"] & jnp.isfinite(J)
 
@@ -344,9 +348,9 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation, 
     Args:
       loss_fn: (theta, data) -> (loss, aux), theta in natural units (positive).
       optimizer: an optax transformation of the log-space parameters u = log(theta).
-      mode: 'reverse' (jax.value_and_grad; with the Config's checkpoints, memory is bounded) or
-        'forward' (jax.jacfwd, one tangent per gain: no residuals at all; its cost grows with the
-        gain count, see grad_mode).
+      mode: 'reverse' (jax.value_and_grad; with the loss's checkpoints, objective_fn's
+        remat_every, memory is bounded) or 'forward' (jax.jacfwd, one tangent per gain: no
+        residuals at all; its cost grows with the gain count, see grad_mode).
     Returns:
       step(u, opt_state, data) -> (u_new, opt_state_new, loss, grad_u, aux, finite); a step
       whose loss or gradient is not finite leaves u and the optimiser state unchanged.
@@ -504,14 +508,24 @@ def _carry_bytes(cfg: Config) -> int:
     return CARRY_BYTES + DELAY_BYTES * cfg.delay
 
 
-def _remat_cfg(cfg: Config, mode: str = "reverse", n_plants: int = 1) -> Config:
-    """The Config a gradient of ``mode`` runs under: reverse mode checkpoints (remat_steps when cfg
-    has no remat_every); forward mode stores no residuals, so it runs the plain loop (the same
-    numbers, measured bitwise), which is also what keeps the parameters' spread zero
-    differentiated there (sim.rollout: 22 against 35 ms for the nominal plant's jacfwd)."""
+def remat_for(cfg: Config, mode: str = "reverse", n_plants: int = 1, remat_every: Optional[int] = None) -> int:
+    """The checkpoints (sim.rollout's remat_every) a gradient of ``mode`` over ``n_plants``
+    rollouts of cfg runs with: reverse mode the caller's remat_every, or remat_steps when it is
+    None (tune's choice); forward mode stores no residuals, so it runs the plain loop, 0 (the
+    same numbers, measured bitwise), which is also what keeps the parameters' spread zero
+    differentiated there (sim.rollout: 22 against 35 ms for the nominal plant's jacfwd).
+
+    Raises:
+      ValueError: remat_every neither None nor an integer >= 0; an unknown mode.
+    """
+    if remat_every is not None and (isinstance(remat_every, bool) or not isinstance(remat_every, int)
+                                    or remat_every < 0):
+        raise ValueError(f"remat_every must be None (tune's choice) or an integer >= 0, got {remat_every!r}")
+    if mode not in GRAD_MODES:
+        raise ValueError(f"unknown gradient mode {mode!r}; known: {', '.join(GRAD_MODES)}")
     if mode == "forward":
-        return dataclasses.replace(cfg, remat_every=0) if cfg.remat_every else cfg
-    return cfg if cfg.remat_every else dataclasses.replace(cfg, remat_every=remat_steps(cfg, n_plants))
+        return 0
+    return remat_steps(cfg, n_plants) if remat_every is None else remat_every
 
 
 def check_start(base: Params, names: Sequence[str]) -> None:
@@ -524,38 +538,42 @@ def check_start(base: Params, names: Sequence[str]) -> None:
 
 def tune(cfg: Config, base: Params, names: Sequence[str], steps: int = 100, lr: float = 0.05,
          plants: Optional[Params] = None, flavour: str = "mean", progress=None,
-         weights: Optional[Weights] = None, mode: str = "reverse") -> TuneResult:
+         weights: Optional[Weights] = None, mode: str = "reverse", *,
+         remat_every: Optional[int] = None) -> TuneResult:
     """Tune the gains ``names`` from their values in ``base`` (the optimiser loop alone).
 
     Args:
-      cfg: Config (reverse mode: a remat_every of 0 is replaced by remat_steps; forward mode
-        runs with remat_every 0, see _remat_cfg).
+      cfg: Config.
       base: starting Params (the nominal plant); every tuned gain must be > 0.
       names: parameters to tune (log space).
       steps: optimiser updates; lr: adam learning rate (relative change per step, roughly).
       plants: None (nominal plant) or a batch from sample_plants, reduced by ``flavour``.
       progress: optional callback(step, loss); weights: see objective_fn; mode: see make_train_step.
+      remat_every: reverse mode's checkpoints (sim.rollout's remat_every): None is tune's choice,
+        remat_steps for the rollouts of a step; forward mode runs none whatever it is (remat_for).
     Returns:
       TuneResult.
     Raises:
       ValueError: a tuned gain that is not > 0; t_s >= T (sim.check_run).
     """
-    step, theta0, data, n = train_setup(cfg, base, names, lr, plants, flavour, weights, mode)
+    step, theta0, data, n = train_setup(cfg, base, names, lr, plants, flavour, weights, mode,
+                                        remat_every=remat_every)
     return optimise(step, theta0, data, steps, lr, progress, n)
 
 
 def train_setup(cfg: Config, base: Params, names: Sequence[str], lr: float = 0.05,
                 plants: Optional[Params] = None, flavour: str = "mean",
-                weights: Optional[Weights] = None, mode: str = "reverse"):
-    """What tune's loop runs: (train step, starting gains, its data, training rollouts per step)."""
+                weights: Optional[Weights] = None, mode: str = "reverse", *, remat_every: Optional[int] = None):
+    """What tune's loop runs: (train step, starting gains, its data, training rollouts per step);
+    remat_every: as in tune (None: remat_for's choice)."""
     names = tuple(names)
     check_start(base, names)
     check_run(cfg, base)
     theta0 = [float(getattr(base, n)) for n in names]
     batched = plants is not None
     n = int(plants.dm.shape[0]) if batched else 1
-    cfg = _remat_cfg(with_hardware(cfg, base), mode, n)
-    loss = objective_fn(cfg, names, batched, flavour, weights)
+    cfg = with_hardware(cfg, base)
+    loss = objective_fn(cfg, names, batched, flavour, weights, remat_every=remat_for(cfg, mode, n, remat_every))
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
     step = make_train_step(loss, make_optimizer(lr), mode)
     mesh = _batch_mesh(n) if batched else None
@@ -571,7 +589,6 @@ def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarr
     holds tens of MiB of XLA:CPU's runtime, what bounds ``tune --robust``'s peak memory,
     benchmarks/RESULTS.md)."""
     theta = jnp.asarray([getattr(p, n) for n in names], jnp.result_type(float))
-    cfg = _remat_cfg(cfg, "forward")
     return np.asarray(_grad_fn(cfg, tuple(names))(theta, _as_arrays(p)))
 
 
@@ -607,7 +624,7 @@ def _nominal_cfg(cfg: Config) -> Config:
     fewer on very short horizons; recording does not change the metrics)."""
     n = cfg.n_steps
     rec = RECORD_EVERY if RECORD_EVERY < n else (max(1, n // 2) if n >= 2 else 0)
-    return dataclasses.replace(cfg, remat_every=0, record_every=rec)
+    return dataclasses.replace(cfg, record_every=rec)
 
 
 class Evaluation(NamedTuple):
@@ -624,7 +641,7 @@ def evaluate(cfg: Config, p: Params, held_out: Params) -> Evaluation:
     ``ukjax simulate`` runs with its defaults, so its numbers are the same. The held-out plants
     take p's controller gains.
     """
-    cfg0 = dataclasses.replace(cfg, remat_every=0, record_every=0)
+    cfg0 = dataclasses.replace(cfg, record_every=0)
     res = simulate(_nominal_cfg(cfg), p)
     gains = {n: getattr(p, n) for n in TUNABLE[cfg.controller]}
     return Evaluation(res.metrics, res.record, evaluate_batch(cfg0, held_out._replace(**gains)))
@@ -678,10 +695,10 @@ def population_objective(cfg: Config, names: Sequence[str], batched: bool, flavo
     objective_fn for N candidate gain sets at once, as ONE vmap of N x B rollouts (B: the plants
     of a robust batch, 1 for the nominal plant), reduced per candidate by ``flavour``. The N x B
     rows are spread over the devices when they divide evenly (the rows of a batch are computed
-    lane by lane, so a candidate's J does not depend on the split). Forward rollouts only: cfg's
-    checkpoints are dropped (they do not change the values)."""
+    lane by lane, so a candidate's J does not depend on the split). Forward rollouts only, with
+    no checkpoints (they would not change the values)."""
     names = tuple(names)
-    one = _rollout_objective(dataclasses.replace(cfg, remat_every=0), weights)
+    one = _rollout_objective(cfg, weights)
 
     def f(thetas, plants):
         N = thetas.shape[0]

@@ -112,7 +112,7 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
                          f"evosax CMA_ES(population_size={rep.population}) on log(gains) - log(start) within "
                          f"+-log(box) = +-{math.log(rep.box):.4g} (outside: J at the clipped point + "
                          f"(|J_start| + 1) |z - clip(z)|^2), initial std {core.CMA_SIGMA:.4g} log(box)"),
-           "remat_every": core._remat_cfg(cfg, rep.mode, _training_rollouts(rep)).remat_every,  # as tune ran it
+           "remat_every": core.remat_for(cfg, rep.mode, _training_rollouts(rep)),  # as tune ran it
            "noise_seeds": rep.noise_seeds,
            "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,

@@ -31,7 +31,6 @@ Jobs ({"op": ...}):
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -193,12 +192,12 @@ class UkjaxImpl:
         remat = job.get("remat", 0) if what in ("grad", "grad_pp") else 0
         cfg, base = _config_and_base(job)
         # "auto": tune's own choice for B plants (tune.remat_steps)
-        cfg = tune._remat_cfg(cfg, "reverse", B) if remat == "auto" else dataclasses.replace(cfg, remat_every=int(remat))
+        remat = tune.remat_for(cfg, "reverse", B) if remat == "auto" else int(remat)
         # the forward baseline computes every metric, as a sweep's rollout does; the gradient's
         # loss only J's (tune.objective_fn), as tune takes it
-        loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1, full_metrics=what == "forward")
+        loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=B > 1, full_metrics=what == "forward", remat_every=remat)
         if what == "grad_pp":
-            loss = per_plant_gains(tune, cfg, loss, B)
+            loss = per_plant_gains(tune, cfg, loss, B, remat)
         dtype = jnp.result_type(float)
         if B > 1:  # a robust batch, spread over the devices as `ukjax tune --robust B` does
             data = shard_plants(tune, as_arrays(tune.sample_plants(jax.random.PRNGKey(0), base, B), dtype))
@@ -226,7 +225,7 @@ class UkjaxImpl:
             times = passes(call, job)
         value = float(out[0][0] if what != "forward" else out[0])
         res = {"times": times, "compile_s": compile_s, "steps": cfg.n_steps, "value": value,
-               "devices": len(jax.devices()), "remat_every": cfg.remat_every,
+               "devices": len(jax.devices()), "remat_every": remat,
                "compiles_while_timed": compiles[0]}
         if what != "forward":
             res["grad"] = dict(zip(GRAD_PARAMS, np.asarray(out[1], float).tolist()))
@@ -255,13 +254,14 @@ def shard_plants(tune, plants):
     return type(plants)(*(jax.device_put(v, row if a == 0 else rep) for v, a in zip(plants, axes)))
 
 
-def per_plant_gains(tune, cfg, loss, B):
+def per_plant_gains(tune, cfg, loss, B, remat_every=0):
     """The proposed fix for reverse mode over a sharded plant batch: give every plant its own
     copy of the gains (a (B, P) array sharded like the plants) and sum the per-plant cotangents
     once, after the scan. With one shared theta, the backward scan accumulates theta's cotangent
     across the batch at every step, which on several devices is an all-reduce per step.
 
-    Returns (theta, plants) -> ((J, n_diverged), dJ/dtheta), like value_and_grad(loss, has_aux).
+    remat_every: the rollouts' checkpoints (sim.rollout's). Returns (theta, plants) -> ((J,
+    n_diverged), dJ/dtheta), like value_and_grad(loss, has_aux).
     """
     import jax
     import jax.numpy as jnp
@@ -279,7 +279,7 @@ def per_plant_gains(tune, cfg, loss, B):
             tb = jax.lax.with_sharding_constraint(tb, NamedSharding(mesh, PartitionSpec("batch", None)))
 
         def one(th, p):
-            m, _ = rollout(cfg, p._replace(**{n: th[i] for i, n in enumerate(names)}))
+            m, _ = rollout(cfg, p._replace(**{n: th[i] for i, n in enumerate(names)}), remat_every=remat_every)
             return objective(m), m["diverged"]
 
         def lb(tb):
