@@ -1,7 +1,7 @@
 """Issue 12's gradient target: tune's train step against a forward rollout, by batch size.
 
     python benchmarks/grad_ratio.py [--sizes 1,4,16,64,256] [--T 20] [--rounds 3] [--compare-full]
-                                    [--compare-derived] [--json PATH]
+                                    [--json PATH]
 
 For each batch size B (B = 1: the nominal plant; B > 1: B plants from tune.sample_plants, spread
 over every host device as tune does), in one process, steady state (compiled and run once
@@ -15,15 +15,14 @@ before timing), each job's minimum over ``rounds`` passes, the jobs alternating 
             w.r.t. the 6 default ARC gains, optax update), forward mode (jax.jacfwd, no
             checkpoints) or reverse mode (jax.checkpoint around every step, and chunks: tune.remat_steps);
   reverse-full  (--compare-full) reverse mode over rollouts with every metric, as before the eighth round.
-  reverse-derived  (--compare-derived) reverse mode with the tangent JAX derives from the loop's
-            stages instead of arc_tangent's written one, as before the ninth round.
+(--compare-derived, reverse mode without the hand-written ARC tangent, went with that tangent in
+issue 30: tune's reverse mode now always differentiates JAX's own.)
 `tune --grad auto` picks reverse mode for the nominal plant and for a batch (tune.grad_mode;
 until the sixth round of issue 12, forward mode for the nominal plant). Circle, ARC, RK4 at dt = 1 ms, float64. Also records the process's peak RSS
 after each size (it only grows, so it is the peak of everything so far) and whether ukjax's
 XLA option (ukjax/xla.py) is in effect; UKJAX_XLA_DEFAULTS=0 runs the same without it.
 """
 import argparse
-import contextlib
 import os
 import sys
 import time
@@ -48,18 +47,6 @@ def _once(f, args):
     return time.perf_counter() - t0
 
 
-@contextlib.contextmanager
-def _derived_tangent():
-    """Trace with the tangent JAX derives from the stages (arc_tangent covering nothing)."""
-    from ukjax import arc_tangent
-    applies = arc_tangent.applies
-    arc_tangent.applies = lambda *a: False
-    try:
-        yield
-    finally:
-        arc_tangent.applies = applies
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,4,16,64,256")
@@ -69,9 +56,6 @@ def main(argv=None):
     ap.add_argument("--compare-full", action="store_true",
                     help="also time reverse mode over rollouts that compute every metric (the loss before "
                          "the eighth round: tune's rollouts now keep only what J reads)")
-    ap.add_argument("--compare-derived", action="store_true",
-                    help="also time reverse mode with JAX's derived tangent of the field (before the ninth "
-                         "round: tune's reverse mode now runs arc_tangent's written one)")
     a = ap.parse_args(argv)
     base = default_params("circle")
     names = tune.DEFAULT_TUNED["arc"]
@@ -81,10 +65,9 @@ def main(argv=None):
            "machine": machine_info(), "loadavg_start": os.getloadavg()[0], "rows": []}
     print(f"T = {a.T:g} s, {len(jax.devices())} devices, ukjax XLA option {'on' if res['xla_option'] else 'off'}")
     full = " reverse, every metric [ms] | x forward |" if a.compare_full else ""
-    full += " reverse, derived tangent [ms] | x forward |" if a.compare_derived else ""
     print(f"| B | forward [ms] | forward, J's metrics [ms] | forward mode [ms] | x forward | reverse mode [ms] | "
           f"x forward |{full} auto | peak RSS [MiB] |")
-    print("|---" * (9 + 2 * a.compare_full + 2 * a.compare_derived) + "|")
+    print("|---" * (9 + 2 * a.compare_full) + "|")
     for B in (int(x) for x in a.sizes.split(",")):
         cfg = Config(T=a.T)
         batched = B > 1
@@ -92,24 +75,19 @@ def main(argv=None):
                 if batched else tune._as_arrays(base))
         jobs = {}
         for name, full in (("forward", True), ("forward-lean", False)):
-            loss_f = tune.objective_fn(tune._remat_cfg(cfg, "forward"), names, batched, full_metrics=full)
+            loss_f = tune.objective_fn(cfg, names, batched, full_metrics=full)
             jobs[name] = (jax.jit(lambda th, p, f=loss_f: f(th, p)[0]), (theta, data))
         mesh = tune._batch_mesh(B) if batched else None
         steps = [("forward-mode", "forward", False), ("reverse-mode", "reverse", False)]
         if a.compare_full:
             steps.append(("reverse-full", "reverse", True))
-        if a.compare_derived:
-            steps.append(("reverse-derived", "reverse", False))
         for name, mode, full in steps:
-            step = tune.make_train_step(tune.objective_fn(tune._remat_cfg(cfg, mode, B), names, batched,
-                                                          full_metrics=full),
+            step = tune.make_train_step(tune.objective_fn(cfg, names, batched, full_metrics=full,
+                                                          remat_every=tune.remat_for(cfg, mode, B)),
                                         tune.make_optimizer(0.05), mode)
             if mesh is not None:
                 step = tune._replicated_step(step, mesh)
             args = (u, tune.make_optimizer(0.05).init(u), data)
-            if name == "reverse-derived":
-                with _derived_tangent():  # traced (and compiled) here, under the switch
-                    jax.block_until_ready(step(*args))
             jobs[name] = (step, args)
         for f, args in jobs.values():  # compile and warm up
             jax.block_until_ready(f(*args))
@@ -125,13 +103,10 @@ def main(argv=None):
                "auto_x": best[auto + "-mode"] / best["forward"],
                "reverse_mode_x_lean_forward": best["reverse-mode"] / best["forward-lean"],
                **({"reverse_full_x": best["reverse-full"] / best["forward"]} if a.compare_full else {}),
-               **({"reverse_derived_x": best["reverse-derived"] / best["forward"]} if a.compare_derived else {}),
                "maxrss_mib": maxrss_mb(),
                "loadavg": os.getloadavg()[0]}
         res["rows"].append(row)
         full = (f" {1e3 * best['reverse-full']:.1f} | {row['reverse_full_x']:.2f} |" if a.compare_full else "")
-        full += (f" {1e3 * best['reverse-derived']:.1f} | {row['reverse_derived_x']:.2f} |"
-                 if a.compare_derived else "")
         print(f"| {B} | {1e3 * best['forward']:.1f} | {1e3 * best['forward-lean']:.1f} | "
               f"{1e3 * best['forward-mode']:.1f} | {row['forward_mode_x']:.2f} | "
               f"{1e3 * best['reverse-mode']:.1f} | {row['reverse_mode_x']:.2f} |{full} {auto} | "

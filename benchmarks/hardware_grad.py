@@ -12,7 +12,6 @@ Compiled with ukjax.xla.jit, as tune's programs are (before the ninth round of i
 Float64, circle, ARC, dt = 1 ms.
 """
 import argparse
-import dataclasses
 import os
 import statistics
 import sys
@@ -51,15 +50,14 @@ def main(argv=None):
     fns = {}
     for name, (cfg, p) in loops.items():
         cfg = with_hardware(cfg, p)
-        rcfg = tune._remat_cfg(cfg, "reverse", a.B)
         if a.B > 1:
             data = shard_plants(tune, as_arrays(tune.sample_plants(jax.random.PRNGKey(0), p, a.B), dtype))
         else:
             data = as_arrays(p, dtype)
         theta = jnp.asarray([getattr(p, k) for k in GRAD_PARAMS], dtype)
         loss = tune.objective_fn(cfg, GRAD_PARAMS, batched=a.B > 1)
-        rloss = tune.objective_fn(rcfg, GRAD_PARAMS, batched=a.B > 1)
-        # xla.jit, as tune compiles its programs (512-bit vectors for wide batches, ukjax/xla.py)
+        rloss = tune.objective_fn(cfg, GRAD_PARAMS, batched=a.B > 1, remat_every=tune.remat_for(cfg, "reverse", a.B))
+        # xla.jit, as tune compiles its programs (ukjax/xla.py)
         for mode, f in (("forward", xla.jit(loss)),
                         ("reverse", xla.jit(jax.value_and_grad(rloss, has_aux=True))),
                         ("jacfwd", xla.jit(lambda th, d, loss=loss: jax.jacfwd(lambda x: loss(x, d)[0])(th)))):
