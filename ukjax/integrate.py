@@ -79,11 +79,10 @@ def rk4_step(field, t, y, h, compensate: Optional[str] = None, comp=None, materi
     compensate: name of a field of y whose update is summed with Kahan compensation (used in
     float32 for the position: its rounding over 20000 steps moved micrometre errors by ~1.5%).
     materialise: compute each stage derivative k1..k4 once (numerics.computed_once) instead of
-    letting XLA:CPU copy its producers into every kernel that reads it. For the closed loop
-    (solve) this made the forward-mode gradient 1.7x faster, large batches 10-25% faster and
-    the programs smaller. For the held-voltage plant of sampled control (a cheap field) it
-    looked 7-17% slower in one comparison, within this machine's noise and not re-measured, so
-    solve_sampled leaves it off (benchmarks/RESULTS.md, fifth round).
+    letting XLA:CPU copy its producers into every kernel that reads it: the closed loop's
+    (solve) forward-mode gradient 1.7x faster (ukjax/xla.py's header, 5). The held-voltage
+    plant of sampled control is a cheap field that gained nothing from it, so solve_sampled
+    leaves it off.
     """
     once = (lambda k: _once(k, t)) if materialise else (lambda k: k)
     k1, out = field(t, y, True)

@@ -232,9 +232,8 @@ def rollout(cfg: Config, p: Params, index=0, *, remat_every: int = 0):
     zero = _spread_zero(p, index)
     # reverse mode (remat_every > 0): the zero has no tangent, so only the differentiated fields carry
     # one (the spread zero's tangent is zero, but every field's would be computed and transposed:
-    # one nominal reverse-mode step 35 -> 25 ms, B = 256 1.4x faster; benchmarks/RESULTS.md). Forward
-    # mode (jacfwd) keeps it: there every field's tangent batched over the gains fuses better
-    # (measured: 22 -> 35 ms with it stopped), as _spread_zero says of vmap.
+    # 1.4x slower). Forward mode (jacfwd) keeps it: there every field's tangent batched over the
+    # gains fuses better, as _spread_zero says of vmap.
     spread = jax.lax.stop_gradient(zero) if remat_every else zero
     p = Params(*(v + spread for v in p))
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
@@ -314,17 +313,14 @@ def _spread_zero(p: Params, index):
     Under vmap with only a few swept fields (batch.py, tune's plant batches) the rest of p are
     scalars, and XLA:CPU then fuses the step very differently: the scalar time-and-parameter
     terms are folded into the batched kernels and the cheap heading polynomials are duplicated
-    into every consumer. Measured on the batch runner (float64, B = 1024 per device, circle, ARC):
-    the sampled loop at Tc = dt compiled to 5550 instructions in its while body against 3003
-    with every field batched, and ran at 0.51-0.64x the continuous loop against 0.95-1.05x
-    (benchmarks/RESULTS.md). The zero is finite-guarded, so an unused non-finite field (U_max =
+    into every consumer (the evidence: ukjax/xla.py's header, 4). The zero is finite-guarded,
+    so an unused non-finite field (U_max =
     inf) stays what it is and poisons nothing; it is computed once, outside the time loop.
     """
     dtype = jnp.result_type(float)
     vals = list(p) + [jnp.asarray(index).astype(dtype)]
     zero = functools.reduce(jnp.add, [jnp.where(jnp.isfinite(v), v * 0.0, 0.0) for v in vals])
-    # computed once: XLA:CPU otherwise copied the whole sum into every kernel that reads a
-    # field (one rollout's program: 11154 instructions, 5434 with it; benchmarks/RESULTS.md)
+    # computed once: XLA:CPU otherwise copied the whole sum into every kernel that reads a field
     (zero,) = computed_once((zero,), zero)
     return zero
 

@@ -57,10 +57,8 @@ CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plant
 #: plus DELAY_BYTES per sample of measurement delay (48 measured), and recomputes each step from
 #: it. Up to REMAT_BYTES for the whole horizon that is all; beyond, chunks of ~sqrt(steps) steps
 #: are checkpointed too (remat_steps), and each chunk runs forward once more. 512 MiB (by this
-#: bound; what XLA keeps is about half): at 20 s up to 104 plants run unchunked. Measured with the
-#: written tangent of the ARC loop (ninth round, T = 20 s, one process): 64 plants 127 against
-#: 140 ms chunked, +158 MiB of peak RSS; 128 plants 216 against 226 ms, +167 MiB; 256 plants
-#: 443 against 451 ms, +358 MiB (736 MiB in all, over the 700 MiB of issue 12: they stay chunked).
+#: bound; what XLA keeps is about half): at 20 s up to 104 plants run unchunked, so that a
+#: --robust 256 run stays under issue 12's 700 MiB (benchmarks/JOURNAL.md).
 CARRY_BYTES = 256
 DELAY_BYTES = 64
 REMAT_BYTES = 512 << 20
@@ -324,8 +322,8 @@ def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metr
     """p -> (J, kept) of one rollout: J = objective(metrics, weights); kept: not flagged diverged
     and J finite (objective_fn)."""
     w = Weights() if weights is None else weights
-    # the loss reads J alone: its rollouts keep only the metrics J reads (measured, 20 s: the loss's
-    # forward pass 8-24% faster, the reverse-mode gradient 0-4%; benchmarks/RESULTS.md, eighth round)
+    # the loss reads J alone: its rollouts keep only the metrics J reads (the loss's forward pass
+    # 8-24% faster; benchmarks/JOURNAL.md)
     cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
 
     def one(p):
@@ -486,10 +484,8 @@ def remat_steps(cfg: Config, n_plants: int = 1) -> int:
     horizon fit REMAT_BYTES, else chunks of about sqrt(n_steps) steps (about 2 sqrt(n_steps)
     carries per plant; each chunk runs forward once more): the first divisor of n_steps from
     ceil(sqrt(n_steps)) to twice that, so no shorter last chunk needs a loop of its own, else
-    ceil(sqrt(n_steps)). Measured on the 2-core CPU, T = 20 s (benchmarks/RESULTS.md, sixth
-    round): one plant 3.4x a forward pass with every step checkpointed, 4.4x with chunks; from
-    64 plants up chunks were as fast, until the written tangent (arc_tangent, ninth round) made
-    the backward cheaper: now 64 plants run 9% faster unchunked, 128-256 plants 2-4%."""
+    ceil(sqrt(n_steps)). Every step alone is the faster while it fits (one plant: 3.4x a forward
+    pass against 4.4x with chunks; benchmarks/JOURNAL.md)."""
     n = cfg.n_steps
     if n * max(1, n_plants) * _carry_bytes(cfg) <= REMAT_BYTES:
         return n
@@ -585,9 +581,8 @@ def train_setup(cfg: Config, base: Params, names: Sequence[str], lr: float = 0.0
 def objective_gradient(cfg: Config, p: Params, names: Sequence[str]) -> np.ndarray:
     """dJ/d(gain) on one plant, natural units, by forward mode (one tangent per gain): what a
     ``--robust`` run reports at its start. Called once, so its program's size matters more than
-    its speed: about half the reverse-mode one's (11k against 25k instructions; loaded, each
-    holds tens of MiB of XLA:CPU's runtime, what bounds ``tune --robust``'s peak memory,
-    benchmarks/RESULTS.md)."""
+    its speed: about half the reverse-mode one's (loaded, each holds tens of MiB of XLA:CPU's
+    runtime, what bounds ``tune --robust``'s peak memory)."""
     theta = jnp.asarray([getattr(p, n) for n in names], jnp.result_type(float))
     return np.asarray(_grad_fn(cfg, tuple(names))(theta, _as_arrays(p)))
 
@@ -971,9 +966,8 @@ def check_settings(steps: int, lr: float, n_plants: Optional[int], flavour: str,
 def grad_mode(choice: str, n_plants: Optional[int]) -> str:
     """'auto': reverse mode, for one rollout and for a batch of plants (n_plants is kept for
     callers; it no longer matters). With every step checkpointed (remat_steps) it is the cheaper
-    mode at every batch size measured (20 s circle, 2-core CPU, benchmarks/grad_ratio.json, sixth
-    round: one plant 16.4 ms against 22.8 ms for forward mode, 16 plants 0.11 against 0.22 s,
-    256 plants 0.86 against 1.95 s); forward mode (jacfwd) was the nominal plant's until then."""
+    mode at every batch size (benchmarks/grad_ratio.json: 0.7x forward mode for one plant, 0.44x
+    for 256)."""
     if choice != "auto":
         return choice
     return "reverse"
