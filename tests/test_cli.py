@@ -71,6 +71,7 @@ BAD = [
     (["--control-period", "1e9"], "not one control sample"),
     (["--saturation", "smooth"], "needs a voltage limit"),
     (["--dt", "0.0007"], "T must be a whole multiple of dt"),
+    (["--control-period", "0.001", "--delay", "1000000000"], "delay must be smaller than the run's 200"),
 ]
 
 

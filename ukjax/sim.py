@@ -116,6 +116,9 @@ class Config:
             raise ValueError(f"delay must be an integer >= 0 (control periods), got {self.delay!r}")
         if self.delay and not Tc:
             raise ValueError("delay needs sampled control (control_period > 0)")
+        if self.delay and self.delay >= self.n_samples:
+            raise ValueError(f"delay must be smaller than the run's {self.n_samples} control samples "
+                             f"(the controller would never see a measurement), got {self.delay}")
         if self.sensor_noise and not Tc:
             raise ValueError("measurement noise needs sampled control (control_period > 0)")
         if self.metrics is not None:
