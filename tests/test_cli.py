@@ -89,6 +89,23 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, extra, msg):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("argv,msg", [
+    (["tune", "--seed", "-1"], "--seed must be an integer in 0..2^63-1"),
+    (["tune", "--seed", "1180591620717411303424"], "--seed must be an integer in 0..2^63-1"),
+    (["sweep", "fig8_9", "--distributed", "--coordinator", "127.0.0.1:1", "--num-processes", "2",
+      "--process-id", "0", "--init-timeout", "inf"], "--init-timeout must be a positive number"),
+    (["sweep", "fig8_9", "--distributed", "--coordinator", "127.0.0.1:1", "--num-processes", "2",
+      "--process-id", "0", "--init-timeout", "1e300"], "--init-timeout must be a positive number"),
+])
+def test_seeds_and_timeouts_out_of_range_are_one_line(tmp_path, capsys, argv, msg):
+    out = tmp_path / "never"
+    code, _, err = _run_main(argv + ["--out", str(out)], capsys)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and msg in lines[0] and "Traceback" not in err, err
+    assert not out.exists()
+
+
 def test_misspelled_top_level_key_of_a_gains_file_is_an_error(tmp_path, capsys):
     g = tmp_path / "g.json"
     g.write_text(json.dumps({"controller": "arc", "params": {"k_c": 5.0}, "hardwre": {"control_period": 0.002}}))

@@ -33,6 +33,8 @@ from .messages import one_line
 
 #: default of --init-timeout [s]: how long a process waits for every process to connect
 DEFAULT_INIT_TIMEOUT = 120.0
+#: the longest --init-timeout accepted [s] (inf or 1e300 would overflow the runtime's deadline)
+MAX_INIT_TIMEOUT = 7 * 86400.0
 #: the runtime's own deadline is later than ours, so that the watchdog speaks first
 _RUNTIME_MARGIN_S = 30
 #: exit status of a run abandoned because another process died or became unreachable
@@ -81,8 +83,9 @@ def check_flags(distributed: bool, coordinator=None, num_processes=None, process
         raise ValueError(f"--num-processes must be >= 1, got {num_processes}")
     if process_id is not None and (process_id < 0 or (num_processes is not None and process_id >= num_processes)):
         raise ValueError(f"--process-id must be between 0 and --num-processes - 1, got {process_id}")
-    if init_timeout is not None and not init_timeout > 0:
-        raise ValueError(f"--init-timeout must be a positive number of seconds, got {init_timeout}")
+    if init_timeout is not None and not 0 < init_timeout <= MAX_INIT_TIMEOUT:
+        raise ValueError(f"--init-timeout must be a positive number of seconds up to {MAX_INIT_TIMEOUT:g} "
+                         f"(a week), got {init_timeout}")
 
 
 def _check_port_free(coordinator: str) -> None:

@@ -243,6 +243,8 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     """Every check of the flags before anything is written (ValueError / OSError, one line); the
     folder's checks and the memory budget on the writing process only."""
     import jax
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+        raise ValueError(f"--seed must be an integer in 0..2^63-1, got {seed!r}")
     try:
         core.check_settings(steps, lr, robust, worst, grad, method, population, box)
     except core.SettingError as err:
