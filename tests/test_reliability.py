@@ -163,6 +163,7 @@ def test_nothing_is_deleted_before_the_ownership_check_or_by_a_pattern(tmp_path)
     for name in ("thesis.tex", ".notes.tmp.txt", ".results.csv.0123abcd.tmp.csv", ".ukjax-staging-mine",
                  ".ukjax-staging-0123abcd"):
         assert name in kept, name
+    assert files.LOCK_NAME not in kept and files.MARK_NAME not in kept  # refused: nothing added either
     only = tmp_path / "E"
     only.mkdir()
     (only / ".draft.tmpl").write_text("mine")
@@ -170,6 +171,7 @@ def test_nothing_is_deleted_before_the_ownership_check_or_by_a_pattern(tmp_path)
         with files.locked_output(str(only), "simulate", "fp"):
             pass
     assert (only / ".draft.tmpl").read_text() == "mine"
+    assert sorted(os.listdir(only)) == [".draft.tmpl"]
 
 
 def test_a_marker_listing_a_pattern_is_damaged_and_deletes_nothing(tmp_path):

@@ -417,14 +417,20 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
     check_writable(out)
     ensure_dir(out)
     lock_path = os.path.join(out, LOCK_NAME)
+    created = False  # this call made the lock file: a refusal takes it away again
     try:
-        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+            created = True
+        except FileExistsError:
+            fd = os.open(lock_path, os.O_RDWR, 0o666)
     except OSError as err:
         raise OSError(f"cannot create the lock file {lock_path!r}: {err.strerror or err}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
+            created = False  # another process holds it: its file, not ours
             if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise OSError(f"cannot lock {lock_path!r}: {err.strerror or err}") from None
             raise OSError(f"output folder {out!r} is in use by {_lock_holder(fd)}; wait for it to "
@@ -462,7 +468,13 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
             previous = []
         folder = OutputFolder(out, cmd, fingerprint, previous, outputs)
         folder.mark(previous, complete=False)
+        created = False  # accepted: the lock file stays beside the marker
         yield folder
+    except ValueError:
+        if created:  # refused before anything was written: leave the folder as it was
+            with contextlib.suppress(OSError):
+                os.remove(lock_path)
+        raise
     finally:
         os.close(fd)  # releases the flock
 
