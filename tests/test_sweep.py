@@ -437,3 +437,21 @@ def test_interrupted_sweep_names_what_is_kept_and_the_resume_command(tmp_path, m
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "1 finished chunk kept" in err[0]
     assert f"resume with: ukjax sweep {spec} --out {out} --resume --chunk 1" in err[0], err
+
+
+def test_a_fresh_run_removes_only_files_of_the_chunks_exact_name(done, tmp_path):
+    """Issue 35: a fresh (not resumed) run of the same sweep clears its old chunks by their exact
+    name, chunk_NNNNNN.npz; a user's file that only looks alike stays."""
+    path, _, full = done
+    out = tmp_path / "again"
+    app_sweep.run_spec(path, str(out), chunk=2, progress=False)
+    chunks = out / "chunks"
+    for name in ("chunk_notes.npz", "chunk_000001.npz.bak", "mychunk_000001.npz"):
+        (chunks / name).write_text("mine")
+    (chunks / "chunk_999999.npz").mkdir()  # a folder of that name is not a chunk file
+    res = app_sweep.run_spec(path, str(out), chunk=2, progress=False)
+    for name in ("chunk_notes.npz", "chunk_000001.npz.bak", "mychunk_000001.npz"):
+        assert (chunks / name).read_text() == "mine", name
+    assert (chunks / "chunk_999999.npz").is_dir()
+    for k in full.arrays:
+        np.testing.assert_array_equal(res.arrays[k], full.arrays[k], err_msg=k)

@@ -219,6 +219,8 @@ KNOWN_OUTPUTS = {
 }
 #: a temporary file of atomic_path: "." + the final name + "." + 8 hex digits + ".tmp" + suffix
 TEMP_RE = re.compile(r"\.(?P<base>.+)\.[0-9a-f]{8}\.tmp(?:\.[A-Za-z0-9]+)?")
+#: a chunk file of a sweep (app/sweep.py writes chunk_NNNNNN.npz)
+CHUNK_RE = re.compile(r"chunk_\d+\.npz")
 #: a staging folder of OutputFolder.staging
 STAGING_RE = re.compile(re.escape(STAGING_PREFIX) + r"[0-9a-f]{8}")
 #: a name that can be one of ukjax's outputs: no glob character, separator, space or control

@@ -352,9 +352,10 @@ def _plan(spec, out_dir, fp, resume, default_rows, warn) -> dict:
         rows = default_rows
     files.ensure_dir(chunks_dir)
     if not resume:  # a fresh run of this same run (or after --overwrite): its own old chunks go
-        for f in os.listdir(chunks_dir):
-            if f.startswith("chunk_") and f.endswith(".npz"):
-                os.remove(os.path.join(chunks_dir, f))
+        for f in os.listdir(chunks_dir):  # files of the chunks' exact name only (chunk_NNNNNN.npz)
+            path = os.path.join(chunks_dir, f)
+            if files.CHUNK_RE.fullmatch(f) and os.path.isfile(path) and not os.path.islink(path):
+                os.remove(path)
     if state is None:
         files.write_json(os.path.join(chunks_dir, "state.json"),
                          {"fingerprint": fp, "chunk_rows": rows, "n": spec.n})
