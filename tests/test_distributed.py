@@ -183,12 +183,12 @@ def test_refusal_of_process_0_stops_every_process_with_the_same_line(tmp_path):
     lines = [_error_lines(err, "sweep") for _, _, err in res]
     assert [rc for rc, _, _ in res] == [2, 2]
     assert len(lines[0]) == 1 and lines[0] == lines[1] and "is not empty" in lines[0][0]
-    assert sorted(os.listdir(out)) == [".ukjax.lock", "notes.txt"]
+    assert sorted(os.listdir(out)) == ["notes.txt"]  # refused: not even a lock file is left
     res = _wait(_launch(TUNE + ["--out", str(out)]), timeout=120)
     lines = [_error_lines(err, "tune") for _, _, err in res]
     assert [rc for rc, _, _ in res] == [2, 2]
     assert len(lines[0]) == 1 and lines[0] == lines[1] and "is not empty" in lines[0][0]
-    assert sorted(os.listdir(out)) == [".ukjax.lock", "notes.txt"]
+    assert sorted(os.listdir(out)) == ["notes.txt"]  # refused: not even a lock file is left
 
 
 def test_unreachable_coordinator_is_one_line_within_the_timeout(tmp_path):
