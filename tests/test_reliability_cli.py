@@ -23,23 +23,9 @@ from ukjax.app import compare as app_compare
 from ukjax.app import files
 from ukjax.app import sweep as app_sweep
 from ukjax.cli import main
+from test_reliability import _main, _one_error_line  # the same in-process CLI helpers
 
 FAST = ["--T", "0.1", "--set", "t_s=0.05", "--record-every", "5"]
-
-
-def _main(argv, capsys):
-    code = main(argv)
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
-
-
-def _one_error_line(err, *words):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "error:" in lines[0] and "Traceback" not in err, err
-    for w in words:
-        assert w in lines[0], err
-    return lines[0]
 
 
 def _tree(folder):
