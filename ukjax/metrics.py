@@ -203,6 +203,9 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
         def rms(a):
             return safe_sqrt(a / T)
 
+        def u_tv():
+            return safe_div(acc.tv[0], 3.0 * t_ss)
+
         out = {
             "e_x_rms": lambda: rms(acc.ex2), "e_y_rms": lambda: rms(acc.ey2),
             "e_rms": lambda: safe_sqrt(rms(acc.ex2) ** 2 + rms(acc.ey2) ** 2),
@@ -210,9 +213,8 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
             "U_A_rms": lambda: rms(acc.u2[0]), "U_B_rms": lambda: rms(acc.u2[1]),
             "U_C_rms": lambda: rms(acc.u2[2]), "U_peak": lambda: acc.u_peak,
             "U_rms": lambda: safe_sqrt((acc.u2[0] + acc.u2[1] + acc.u2[2]) / (3.0 * T)),
-            "U_tv": lambda: safe_div(acc.tv[0], 3.0 * t_ss),
-            "chattering": lambda: safe_div(acc.tv[0], 3.0 * t_ss) * h_update
-            > CHATTER_FRACTION * jnp.maximum(acc.u_peak_ss, CHATTER_FLOOR_V),
+            "U_tv": u_tv,
+            "chattering": lambda: u_tv() * h_update > CHATTER_FRACTION * jnp.maximum(acc.u_peak_ss, CHATTER_FLOOR_V),
             "lost": lambda: acc.e_max > LOST_FRACTION * jnp.maximum(path_size, LOST_MIN_SIZE),
             "alpha_max": lambda: acc.alpha_max, "U_peak_ss": lambda: acc.u_peak_ss,
             # settled: inside the band at T (the last point out is before T)

@@ -6,8 +6,12 @@ this module only reads the file and words the messages for the command line.
 from __future__ import annotations
 
 import json
+import math
+import os
 
 from .. import params as P
+from .. import specs
+from ..metrics import LOST_FRACTION
 from . import messages
 
 DEFAULT_CONTROLLER = "arc"
@@ -48,8 +52,6 @@ def _no_duplicates(source, duplicates):
 def _read_json(path: str, duplicates=None):
     """Parse a gains file (a path, or the name of a shipped one: circle_arc_24V_tc5ms).
     duplicates: a list that receives keys given twice in one object."""
-    import os
-    from .. import specs
     if not os.path.exists(path):
         path = specs.shipped_or_path(path, specs.gains_file, ("gains", "ukjax/gains"))
     try:
@@ -167,8 +169,6 @@ def lost_message(metrics: dict, cfg, p) -> str | None:
     cause, or None when the run is not lost."""
     if not metrics.get("lost"):
         return None
-    from ..metrics import LOST_FRACTION
-    import math
     what = (f"the run left the path (e_max {metrics.get('e_max', float('nan')):.3g} m after t_s, more than "
             f"{LOST_FRACTION:g} of the path's size)")
     if metrics.get("diverged"):
@@ -179,5 +179,5 @@ def lost_message(metrics: dict, cfg, p) -> str | None:
                 "try --anti-windup freeze")
     if limited:
         return (f"{what}: likely the voltage limit U_max = {float(p.U_max):g} V is too low for this path "
-                "and these gains (sat_frac " f"{metrics.get('sat_frac', float('nan')):.2g}); raise U_max or lower the gains")
+                f"and these gains (sat_frac {metrics.get('sat_frac', float('nan')):.2g}); raise U_max or lower the gains")
     return f"{what}: the gains do not hold the path; try other gains"
