@@ -90,7 +90,7 @@ def nominal(p):
                 W=Mbar @ A.T @ np.linalg.inv(A @ A.T) / p["Omega"])
 
 
-def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=None):
+def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=None, law="eq29"):
     """Return (U, alpha_dot, z_dot) of the chosen controller."""
     J = J_matrix(q[2], p["L"]) if J is None else J
     K = p["_nominal"] if "_nominal" in p else nominal(p)  # cached by reference_rollout
@@ -126,7 +126,9 @@ def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=N
         sigma = ups * Gam
         tau3 = -W @ sigma * Gam / max(math.sqrt(sigma @ sigma), p["eps"])  # eqs. (26)-(28)
         tau = tau1 + tau2 + tau3
-        alpha_dot = p["k_a"] * gt * math.sqrt(ups @ ups) - p["k_b"] * alpha  # eq. (29)
+        nu = math.sqrt(ups @ ups)
+        leak = p["k_b"] + (p.get("k_e", 0.0) * math.exp(-nu) if law == "state-leakage" else 0.0)
+        alpha_dot = p["k_a"] * gt * nu - leak * alpha  # eq. (29); 'state-leakage': k_b + k_e e^-|ups|
     elif controller == "pid":
         e = np.array([xd[0] - q[0], xd[1] - q[1], p["theta0"] - q[2]])
         e_dot = np.array([xd_dot[0] - qd[0], xd_dot[1] - qd[1], -qd[2]])
@@ -138,12 +140,12 @@ def control(t, q, qd, alpha, z, traj, controller, p, gamma="eq51", sgn=None, J=N
     return U, alpha_dot, z_dot
 
 
-def rhs(t, y, traj, controller, p, gamma="eq51", sgn=None):
+def rhs(t, y, traj, controller, p, gamma="eq51", sgn=None, law="eq29"):
     """Closed-loop ODE right-hand side on the true (uncertain) plant."""
     na = 3 if gamma == "eq50" else 1
     q, qd, alpha, z = y[:3], y[3:6], y[6:6 + na], y[6 + na:]
     J = J_matrix(q[2], p["L"])
-    U, alpha_dot, z_dot = control(t, q, qd, alpha, z, traj, controller, p, gamma, sgn, J)
+    U, alpha_dot, z_dot = control(t, q, qd, alpha, z, traj, controller, p, gamma, sgn, J, law)
     mt = p["m"] + p["dm"] * np.sin(t)
     force = ((1 + p["dT1"]) * p["T1"] * J.T @ U
              - (1 + p["dT2"]) * p["T2"] * J.T @ J @ qd
@@ -164,7 +166,7 @@ def _trapz(f, dt):
 
 
 def reference_rollout(trajectory="circle", controller="arc", params=None, T=20.0,
-                      dt=1e-3, gamma="eq51", rtol=1e-10, atol=1e-12, method="DOP853"):
+                      dt=1e-3, gamma="eq51", rtol=1e-10, atol=1e-12, method="DOP853", law="eq29"):
     """Closed-loop rollout; metrics from the solve_ivp solution sampled on t_k = k dt.
 
     DOP853 is the default: its 7th-order dense output keeps the sampled position
@@ -193,14 +195,14 @@ def reference_rollout(trajectory="circle", controller="arc", params=None, T=20.0
         t_seg = t[k0:k1] if last else np.append(t[k0:k1], b)  # b itself gives the restart state
         with np.errstate(over="ignore"):  # Radau's numerical Jacobian on constant states
             sol = solve_ivp(rhs, (a, b), y0, method=method, rtol=rtol, atol=atol, t_eval=t_seg,
-                            args=(trajectory, controller, p, gamma, sgn))
+                            args=(trajectory, controller, p, gamma, sgn, law))
         if not sol.success:
             raise RuntimeError(sol.message)
         Y[k0:k1] = sol.y.T[:k1 - k0]
         y0 = sol.y[:, -1]
         k0 = k1
     q, qd, alpha, z = Y[:, :3], Y[:, 3:6], Y[:, 6:6 + na], Y[:, 6 + na:]
-    U = np.array([control(tk, q[k], qd[k], alpha[k], z[k], trajectory, controller, p, gamma)[0]
+    U = np.array([control(tk, q[k], qd[k], alpha[k], z[k], trajectory, controller, p, gamma, law=law)[0]
                   for k, tk in enumerate(t)])
     xd = np.array([desired(trajectory, tk)[0] for tk in t])
     e = q[:, :2] - xd

@@ -181,3 +181,10 @@ def test_the_core_does_no_io_threads_or_environment_writes():
     # and the checks can fail: xla.apply writes XLA_FLAGS, the shell reads files
     assert _env_writes(MODULES["ukjax.xla"])
     assert "open" in _calls(MODULES["ukjax.app.files"], {"open"})
+
+
+def test_only_the_omni_system_imports_the_omni_robot():
+    """The system interface (issue 31): the loop, controllers, metrics and everything else below
+    the shell read the System passed to them, not the omni robot's module."""
+    users = {m for m, t in MODULES.items() if not _is_shell(m) and "ukjax.robot" in _imports(m, t)[1]}
+    assert users == {"ukjax.systems.omni"}, users

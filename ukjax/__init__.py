@@ -4,6 +4,7 @@ from . import xla as _xla
 
 _xla.apply()  # before JAX starts: XLA:CPU compiles each time loop whole (ukjax/xla.py)
 
+from . import systems as _systems  # noqa: F401  (registers the shipped systems: omni, diffdrive, carts)
 from .params import Params, default_params, PARAM_NAMES, ARC_GAINS, PID_GAINS
 from .sim import Config, rollout, METRIC_NAMES
 from .ukfe import udwadia_kalaba, udwadia_kalaba_full_rank, constraint_force

@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import control, robot, sim, xla
+from . import control, sim, xla
+from .systems import omni
 from . import trajectory as traj
 from .params import Params
 
@@ -43,7 +44,7 @@ N_SIGMA = 4    # the phase grid of Sigma along the rollout has 4 N_SIGMA + 1 poi
 def _damping_force(q, q_dot, L, T2):
     """C q_dot with C = T2 J^T J of eq. (7), from the matrix (independent of the closed loop's
     closed form). q, q_dot (3,). Returns (3,)."""
-    return robot.damping_matrix(q[2], L, T2) @ q_dot
+    return omni.damping_matrix(q[2], L, T2) @ q_dot
 
 
 def effective_plant(p: Params, t, q, q_dot, mass):
@@ -154,12 +155,12 @@ def upsilon_dot(p: Params, con, t, q, q_dot, alpha, gamma="eq51"):
     """(Upsilon, Upsilon_dot, alpha_dot, tau) on the true closed loop (the simulator's plant).
 
     tau and alpha_dot from control.arc (eqs. 25, 29); the true plant (eqs. 5-7) driven by the
-    wheel voltages U = robot.voltages(tau); Upsilon_dot = d/dt (A q_dot - c) along
+    wheel voltages U = (T1 J^T)^-1 tau (the omni system); Upsilon_dot = d/dt (A q_dot - c) along
     (q_dot, q_ddot) by one jvp. All (k,) arrays.
     """
     tau, alpha_dot, _ = control.arc(p, con, gamma, t, q, q_dot, alpha)
-    U = robot.voltages(tau, q[2], p.L, p.T1)
-    q_dd = jnp.stack(robot.plant_acceleration(p, t, q_dot, robot.motor_force(p, q[2], U)))
+    U = omni.to_inputs(p, q, tau)
+    q_dd = jnp.stack(omni.acceleration(p, t, q, q_dot, omni.force(p, q, U)))
 
     def ups_fn(qq, vv, tt):
         return con.A(qq, tt, p) @ vv - con.c(qq, tt, p)
@@ -170,7 +171,7 @@ def upsilon_dot(p: Params, con, t, q, q_dot, alpha, gamma="eq51"):
 
 def _pointwise(p, con, n_sigma, t, q, q_dot, alpha):
     """Everything the bounds need at one recorded state."""
-    masses = jnp.concatenate([sigma_masses(p, n_sigma), robot.true_mass(p, t)[None]])
+    masses = jnp.concatenate([sigma_masses(p, n_sigma), omni.true_mass(p, t)[None]])
     x_norm = jax.vmap(lambda mm: jnp.linalg.norm(eq23_vector(p, con, t, q, q_dot, mm)))(masses)
     lam = jax.vmap(lambda mm: h_lambda_min(p, con, q, t, mm))(masses[:-1])
     ups, ups_d, alpha_dot, _ = upsilon_dot(p, con, t, q, q_dot, alpha)

@@ -147,18 +147,19 @@ def _braces(names):
 
 
 TRAJECTORY_HELP = ("circle (eq. 52) or square (eq. 53): the paper's paths; unicycle: a nonholonomic "
-                   "example (drive forward at 0.5 m/s with no sideways slip, turn at 1 rad/s)")
+                   "example (drive forward at 0.5 m/s with no sideways slip, turn at 1 rad/s); carts: the "
+                   "carts system's x1 + x2 following 0.2 sin t")
 
 
 def _common(p, trajectory=True, controller=True):
-    from .params import CONTROLLER_PARAMS, DEFAULT_DT
+    from . import control, trajectory as traj
     if trajectory:
-        names = tuple(DEFAULT_DT)
-        p.add_argument("--trajectory", default="circle", metavar=_braces(names),
+        names = tuple(traj.TRAJECTORIES)
+        p.add_argument("--trajectory", default=None, metavar=_braces(names),
                        type=_choice("--trajectory", names, "unknown trajectory {value!r}; known: {known}"),
-                       help=TRAJECTORY_HELP)
+                       help=TRAJECTORY_HELP + " (default: the system's first, circle for omni)")
     if controller:
-        names = tuple(CONTROLLER_PARAMS)
+        names = tuple(control.CONTROLLERS)
         p.add_argument("--controller", default=None, metavar=_braces(names),
                        type=_choice("--controller", names, "unknown controller {value!r}; known: {known}"),
                        help="arc (adaptive robust control) or pid (default: the gains file's controller, else arc)")
@@ -170,6 +171,20 @@ def _common(p, trajectory=True, controller=True):
     p.add_argument("--dt", type=float, default=None, metavar="SECONDS",
                    help="RK4 step [s] (default: 1e-3 on the circle and the unicycle, 2.5e-4 on the square)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, within 1%% on the default case)")
+
+
+def _system(p):
+    """--system and --law (issue 31): the registries' names."""
+    from . import control, system
+    names = system.names()
+    p.add_argument("--system", default="omni", metavar=_braces(names),
+                   type=_choice("--system", names, "unknown system {value!r}; known: {known}"),
+                   help="the mechanical system: " + "; ".join(f"{n}: {system.get(n).description}" for n in names))
+    laws = tuple(control.LAWS)
+    p.add_argument("--law", default="eq29", metavar=_braces(laws),
+                   type=_choice("--law", laws, "unknown adaptive law {value!r}; known: {known}"),
+                   help="ARC's adaptive law: eq29 (the paper's leakage law) or state-leakage "
+                   "(leakage k_b + k_e exp(-||Upsilon||); set k_e)")
 
 
 def _hardware(p):
@@ -233,6 +248,7 @@ def build_parser():
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
     _common(p)
+    _system(p)
     _hardware(p)
     p.add_argument("--gamma", default="eq51", metavar=_braces(GAMMAS), type=_choice("--gamma", GAMMAS),
                    help="the adaptive law's Gamma: eq51 (one scalar alpha) or eq50 (a 3-vector alpha)")
@@ -275,6 +291,7 @@ def build_parser():
 
     p = sub.add_parser("tune", help="gain tuning: gradient (optax) where the gradient is informative, else CMA-ES")
     _common(p)
+    _system(p)
     _hardware(p)
     p.add_argument("--params", default=None, metavar="NAME,NAME,...",
                    help="comma-separated parameters to tune (default: all the controller's gains but alpha0)")
@@ -351,6 +368,9 @@ def main(argv=None):
     except SystemExit as exc:  # --help, --version, or a usage error (already printed, one line)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     kwargs = {k: v for k, v in vars(args).items() if k != "command"}
+    if "trajectory" in kwargs and kwargs["trajectory"] is None:  # the system's default trajectory
+        from . import system
+        kwargs["trajectory"] = system.get(kwargs.get("system") or "omni").default_trajectory
     try:
         _check_xla_flags()  # before any command touches its --out (XLA would end the process later)
         _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))

@@ -6,9 +6,18 @@ A ``Controller`` is a NamedTuple of pure functions, optax-style:
   apply(p, state, t, meas) -> (tau, state_dot)        generalised force [N, N, N m] and d state/dt
   adaptive(p, state) -> tuple                         alpha_tilde for the metrics (Fig. 7)
 ``meas`` is the Measurement the controller sees. The nominal model is what the controller
-knows: M_bar = diag(m, m, I), C_bar = T2 J^T J, G_bar = 0. Everything is on components (tuples
-of scalars): under vmap each is one (batch,) array. There is one ARC law; a constraint's
-closed-form geometry (trajectory.PLANAR) specialises its matrices, not the law.
+knows, from the system (ukjax/system.py: ``System.nominal``; the omni robot's M_bar = diag(m, m,
+I), C_bar = T2 J^T J, G_bar = 0). Everything is on components (tuples of scalars): under vmap
+each is one (batch,) array. There is one ARC law; a constraint's closed-form geometry
+(trajectory.PLANAR) specialises its matrices, not the law. For an underactuated system (one with
+an input matrix B, k inputs) the law takes its input-level form: K = A M_bar^-1 B in place of
+A M_bar^-1, W = B K^+ Omega^-1 (K^+ = K^T (K K^T)^-1 for a full-row-rank K; the Moore-Penrose
+inverse otherwise, e.g. a servo constraint that repeats a structural one), tau1 = B K^+ (b +
+A M_bar^-1 h).
+
+The adaptive law is a part (``LAWS``): the paper's leakage law (29) and a variant with a
+state-dependent leakage. Controllers are registered (``CONTROLLERS``: name, factory, gains with
+units, tunable and default-tuned gains); the CLI, gains files, tune and sweeps read the registry.
 """
 from __future__ import annotations
 
@@ -17,7 +26,7 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 
-from . import robot
+from . import system as S
 from . import trajectory as traj
 from .numerics import safe_hypot
 from .trajectory import path_and_derivatives
@@ -31,7 +40,7 @@ class Controller(NamedTuple):
 
 
 class Measurement(NamedTuple):
-    """What a controller reads: q = (X, Y, theta), q_dot (3-tuples)."""
+    """What a controller reads: q and q_dot (n-tuples; the omni robot's q = (X, Y, theta))."""
     q: tuple
     q_dot: tuple
 
@@ -78,74 +87,187 @@ def leakage_law(p, alpha, gt, ups) -> tuple:
     return tuple(p.k_a * g * un - p.k_b * a for a, g in zip(alpha, gt))
 
 
-def arc_law(con, gamma, p, alpha, t, meas: Measurement):
-    """tau = tau1 + tau2 + tau3 (eq. 25) and alpha_dot (eq. 29) at one instant.
+def state_leakage_law(p, alpha, gt, ups) -> tuple:
+    """The leakage law with a state-dependent leakage (as in the ARC literature):
+    alpha_dot = k_a Gamma_tilde ||Upsilon|| - (k_b + k_e exp(-||Upsilon||)) alpha: more leakage
+    near the constraint (small ||Upsilon||), the plain law (29) far from it."""
+    un = safe_hypot(*ups)
+    leak = p.k_b + p.k_e * jnp.exp(-un)
+    return tuple(p.k_a * g * un - leak * a for a, g in zip(alpha, gt))
 
-    Gamma = alpha . Gamma_tilde (eqs. 50/51). Returns (tau 3-tuple, alpha_dot tuple, Upsilon tuple).
+
+#: The adaptive laws (name -> (p, alpha, Gamma_tilde, Upsilon) -> alpha_dot), ``Config.law``.
+LAWS = {"eq29": leakage_law, "state-leakage": state_leakage_law}
+#: The gains each law reads beyond eq. (29)'s (a run of another law ignores them).
+LAW_GAINS = {"eq29": (), "state-leakage": ("k_e",)}
+
+
+def register_law(name: str, law: Callable, gains: tuple = ()) -> Callable:
+    """Add an adaptive law (p, alpha, gt, ups) -> alpha_dot by name (``Config(law=name)``)."""
+    LAWS[name] = law
+    LAW_GAINS[name] = tuple(gains)
+    return law
+
+
+def input_level_terms(system, p, K, mbar, q):
+    """(B, K^+ (k, m), A M^-1) of the input-level UK law for an underactuated system."""
+    B = system.input_matrix(p, q)
+    AMi = K.A / jnp.stack(mbar)
+    return B, jnp.linalg.pinv(AMi @ B), AMi
+
+
+def _input_level(system, p, K, mbar, h, q, Omega, vs):
+    """tau1 = B K^+ (b + A M^-1 h) and W v = B K^+ v / Omega for each v in vs (n-tuples)."""
+    B, Kp, AMi = input_level_terms(system, p, K, mbar, q)
+    BKp = B @ Kp
+    t1 = tuple(BKp @ (jnp.stack(K.b) + AMi @ jnp.stack(h)))
+    return t1, [tuple(BKp @ (jnp.stack(v) / Omega)) for v in vs]
+
+
+def arc_law(con, gamma, p, alpha, t, meas: Measurement, system=None, law: str = "eq29"):
+    """tau = tau1 + tau2 + tau3 (eq. 25) and alpha_dot (eq. 29, or ``law``) at one instant.
+
+    Gamma = alpha . Gamma_tilde (eqs. 50/51). system: a System or name (None: the omni robot).
+    Returns (tau n-tuple, alpha_dot tuple, Upsilon tuple).
     """
-    mbar = robot.nominal_mass(p)
-    K = traj.geometry(con).terms(con, meas.q, meas.q_dot, t, p)
-    h = robot.damping_force(meas.q_dot, p.L, p.T2)  # C_bar q_dot + G_bar, G_bar = 0
+    system = S.get(system or "omni")
+    mbar, h = system.nominal(p, meas.q, meas.q_dot)  # M_bar and C_bar q_dot + G_bar
     gt = gamma_tilde(meas.q_dot, gamma)
     Gamma = functools.reduce(lambda a, b: a + b, [a * g for a, g in zip(alpha, gt)])
-    tau = _add(tau1(con, K, mbar, h), tau2(con, K, mbar, p), tau3(con, K, mbar, p, Gamma))
-    return tau, leakage_law(p, alpha, gt, K.ups), K.ups
+    if system.fully_actuated:
+        K = traj.geometry(con).terms(con, meas.q, meas.q_dot, t, p)
+        tau = _add(tau1(con, K, mbar, h), tau2(con, K, mbar, p), tau3(con, K, mbar, p, Gamma))
+    else:  # the input-level form: the general terms (A is needed), K = A M^-1 B
+        K = traj.GENERAL.terms(con, meas.q, meas.q_dot, t, p)
+        sigma = _scale(Gamma, K.ups)
+        gain = -Gamma / safe_hypot(*sigma, min_norm=p.eps)
+        t1, (t2, t3) = _input_level(system, p, K, mbar, h, meas.q, p.Omega,
+                                    (_scale(-p.k_c, K.ups), _scale(gain, sigma)))
+        tau = _add(t1, t2, t3)
+    return tau, LAWS[law](p, alpha, gt, K.ups), K.ups
 
 
-def arc_controller(con, gamma: str = "eq51") -> Controller:
+def arc_controller(con, gamma: str = "eq51", system=None, law: str = "eq29") -> Controller:
     """Adaptive robust control as an (init, apply) pair; its state is alpha_tilde (1 or 3 components)."""
     n_alpha = 1 if gamma == "eq51" else 3
+    if law not in LAWS:
+        raise ValueError(f"unknown adaptive law {law!r}; known: {', '.join(LAWS)}")
 
     def init(p):
-        return (p.alpha0 + jnp.zeros_like(p.x0),) * n_alpha
+        return (p.alpha0 + jnp.zeros_like(p.alpha0),) * n_alpha
 
     def apply(p, alpha, t, meas):
-        tau, alpha_dot, _ = arc_law(con, gamma, p, alpha, t, meas)
+        tau, alpha_dot, _ = arc_law(con, gamma, p, alpha, t, meas, system, law)
         return tau, alpha_dot
 
     return Controller(init, apply, lambda p, alpha: alpha)
 
 
-def pid_controller(con) -> Controller:
+def pid_controller(con, system=None) -> Controller:
     """Task-space PID as an (init, apply) pair: tau = M_bar (Kp e + Ki z + Kd e_dot), z_dot = e.
 
-    e = (x_d - X, y_d - Y, theta0 - theta): the path in the plane, heading held at theta0.
+    e = (x_d - q_1, y_d - q_2, ..., q0_i - q_i): the path's coordinates followed, the others held
+    at their start (the omni robot: (x_d - X, y_d - Y, theta0 - theta), heading held at theta0).
     Gains are normalised by the nominal inertia, so Kp [1/s^2], Ki [1/s^3], Kd [1/s] act alike
-    on all three axes. The derivative term uses the measured velocity. The state is z (3 components).
+    on all axes. The derivative term uses the measured velocity. The state is z (n components).
     Not adaptive: ``adaptive`` reports the constant alpha0, as the metrics have always done.
+    A fully actuated system only (tau must be any generalised force).
     """
+    system = S.get(system or "omni")
+    n = system.n
+
     def init(p):
-        zero = jnp.zeros_like(p.x0)
-        return (zero, zero, zero)
+        zero = jnp.zeros_like(p.alpha0)
+        return (zero,) * n
 
     def apply(p, z, t, meas):
         x_d, xd_dot, _ = path_and_derivatives(con.path, t)
         q, q_dot = meas.q, meas.q_dot
-        e = (x_d[0] - q[0], x_d[1] - q[1], p.theta0 - q[2])
-        e_dot = (xd_dot[0] - q_dot[0], xd_dot[1] - q_dot[1], -q_dot[2])
-        mbar = robot.nominal_mass(p)
+        m = x_d.shape[0]
+        held = system.start[0]
+        e = tuple(x_d[i] - q[i] for i in range(m)) + tuple(getattr(p, held[i]) - q[i] for i in range(m, n))
+        e_dot = tuple(xd_dot[i] - q_dot[i] for i in range(m)) + tuple(-q_dot[i] for i in range(m, n))
+        mbar, _ = system.nominal(p, q, q_dot)
         tau = tuple(mi * (p.Kp * ei + p.Ki * zi + p.Kd * di) for mi, ei, zi, di in zip(mbar, e, z, e_dot))
         return tau, e
 
     return Controller(init, apply, lambda p, z: (p.alpha0 + jnp.zeros_like(z[0]),))
 
 
-def make(con, kind: str, gamma: str = "eq51") -> Controller:
-    """The controller named ``kind`` ('arc' or 'pid') for constraint ``con``."""
-    if kind == "arc":
-        return arc_controller(con, gamma)
-    if kind == "pid":
-        return pid_controller(con)
-    raise ValueError(f"unknown controller {kind!r}; known: arc, pid")
+class ControllerSpec(NamedTuple):
+    """A registered controller.
+
+    name: ``Config(controller=name)``, ``--controller``; factory(cfg) -> Controller, from the
+    static Config (cfg.constraint, cfg.system, cfg.gamma, cfg.law); gains: the parameter fields
+    it reads; units: {gain: unit} for sweeps and plots (defaults: params.PARAM_INFO); tunable:
+    what tune may tune; default_tuned: what tune tunes without --gains; needs_path: it reads the
+    constraint's desired path; fully_actuated: it needs a fully actuated system; description:
+    one line for --help; adaptive: it has an adaptive law (``--law``)."""
+    name: str
+    factory: Callable
+    gains: tuple
+    units: dict
+    tunable: tuple
+    default_tuned: tuple
+    needs_path: bool = False
+    fully_actuated: bool = False
+    description: str = ""
+    adaptive: bool = False
 
 
-def arc(p, con, gamma, t, q, q_dot, alpha):
-    """``arc_law`` on (3,) arrays: (tau (3,), alpha_dot (k,), Upsilon (m,)) as arrays.
+class Context(NamedTuple):
+    """What a controller factory reads of the static Config (sim.Config has the same attributes)."""
+    constraint: object
+    system: object
+    gamma: str = "eq51"
+    law: str = "eq29"
+
+
+#: The controller registry: name -> ControllerSpec.
+CONTROLLERS: dict = {}
+
+
+def register(spec: ControllerSpec) -> ControllerSpec:
+    """Register a controller (it then works in Config, simulate, sweeps and tune). Returns it.
+    Its gains must be fields of the systems' parameter types (params.Params)."""
+    if not isinstance(spec, ControllerSpec):
+        raise TypeError(f"register takes a ControllerSpec, got {type(spec).__name__}")
+    CONTROLLERS[spec.name] = spec
+    return spec
+
+
+def _units(names):
+    from .paramtypes import PARAM_INFO
+    return {n: PARAM_INFO[n][0] for n in names}
+
+
+_ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "k_e", "lam", "alpha0")
+register(ControllerSpec(
+    "arc", lambda cfg: arc_controller(cfg.constraint, cfg.gamma, cfg.system, cfg.law),
+    _ARC_GAINS, _units(_ARC_GAINS), _ARC_GAINS,
+    tuple(g for g in _ARC_GAINS if g not in ("alpha0", "k_e")),
+    description="Udwadia-Kalaba adaptive robust control (eqs. 15, 22, 25-29)", adaptive=True))
+register(ControllerSpec(
+    "pid", lambda cfg: pid_controller(cfg.constraint, cfg.system),
+    ("Kp", "Ki", "Kd"), _units(("Kp", "Ki", "Kd")), ("Kp", "Ki", "Kd"), ("Kp", "Ki", "Kd"),
+    needs_path=True, fully_actuated=True, description="task-space PID baseline"))
+
+
+def make(con, kind: str, gamma: str = "eq51", system=None, law: str = "eq29") -> Controller:
+    """The controller named ``kind`` (a registered name) for constraint ``con``."""
+    if kind in CONTROLLERS:
+        return CONTROLLERS[kind].factory(Context(con, S.get(system or "omni"), gamma, law))
+    raise ValueError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLERS)}")
+
+
+def arc(p, con, gamma, t, q, q_dot, alpha, system=None, law: str = "eq29"):
+    """``arc_law`` on arrays: (tau (n,), alpha_dot (k,), Upsilon (m,)) as arrays.
 
     For analysis code (bounds.py, tests) that works with vectors; the closed loop uses the
     component form.
     """
-    meas = Measurement(tuple(q[i] for i in range(3)), tuple(q_dot[i] for i in range(3)))
+    n = q.shape[0]
+    meas = Measurement(tuple(q[i] for i in range(n)), tuple(q_dot[i] for i in range(n)))
     alpha = tuple(alpha[i] for i in range(alpha.shape[0]))
-    tau, alpha_dot, ups = arc_law(con, gamma, p, alpha, t, meas)
+    tau, alpha_dot, ups = arc_law(con, gamma, p, alpha, t, meas, system, law)
     return jnp.stack(tau), jnp.stack(alpha_dot), jnp.stack(ups)

@@ -5,9 +5,12 @@
     force = actuator(p, tau, meas)                    unlimited: T1_true J^T (T1 J^T)^-1 tau = (1 + dT1) tau
     q_ddot = plant(p, t, q_dot, force)                eqs. (5)-(7) with the true m(t), T2, f_ext
 
+The plant, the inputs and the actuator's force come from the System (ukjax/system.py; the
+default, the paper's omni robot, is ukjax/systems/omni.py): the loop names no robot.
+
 By default the controller is evaluated inside the ODE right-hand side (continuous-time control,
-as a solve_ivp reference does) and the wheel voltages U = (T1 J^T)^-1 tau are formed only at
-grid points, for the metrics and records (``with_out``). With a voltage limit the actuator stage
+as a solve_ivp reference does) and the inputs (the omni robot's wheel voltages U = (T1 J^T)^-1
+tau) are formed only at grid points, for the metrics and records (``with_out``). With a voltage limit the actuator stage
 clips the commanded voltages (actuator.py). Sampled-data control (``sampled_stages``) calls the
 controller every Tc on a (delayed, noisy) measurement and holds the voltages in between.
 """
@@ -19,7 +22,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuator, control, robot, xla
+from . import actuator, control, xla
+from . import system as S
+from . import trajectory as traj
 from .metrics import GridPoint
 from .numerics import computed_once, sincos
 
@@ -27,8 +32,8 @@ from .numerics import computed_once, sincos
 class LoopState(NamedTuple):
     """ODE state, one scalar per leaf (structure of arrays: under vmap each leaf is one (batch,)
     array, which XLA:CPU fuses and vectorises far better than (batch, 3) slices)."""
-    q: tuple        # (X [m], Y [m], theta [rad])
-    q_dot: tuple    # (X_dot, Y_dot, theta_dot)
+    q: tuple        # the system's coordinates (omni: X [m], Y [m], theta [rad])
+    q_dot: tuple    # their rates
     ctrl: tuple     # the controller's state pytree (ARC: alpha_tilde; PID: the error integral)
 
 
@@ -37,33 +42,46 @@ def sensor(p, y: LoopState) -> control.Measurement:
     return control.Measurement(y.q, y.q_dot)
 
 
-def tracking_error(con, p, t, q) -> tuple:
-    """e = (X - x_d(t), Y - y_d(t)) [m]; against the start point when the constraint has no path."""
-    ref = con.path(t) if con.path is not None else (p.x0, p.y0)
-    return q[0] - ref[0], q[1] - ref[1]
+def tracking_error(con, p, t, q, system=None) -> tuple:
+    """e = output(q) - path(t) (omni: (X - x_d(t), Y - y_d(t)) [m]); against the start's output
+    when the constraint has no path."""
+    out = traj.tracked_output(con, q)
+    if con.path is not None:
+        ref = con.path(t)
+    else:
+        ref = traj.tracked_output(con, S.get(system or "omni").start_state(p)[0])
+    return tuple(out[i] - ref[i] for i in range(len(out)))
 
 
-def initial_state(ctrl: control.Controller, p) -> LoopState:
-    """The start: x0..omega0 and the controller's init."""
-    return LoopState((p.x0, p.y0, p.theta0), (p.vx0, p.vy0, p.omega0), ctrl.init(p))
+def initial_state(ctrl: control.Controller, p, system=None) -> LoopState:
+    """The start: the system's start fields (omni: x0..omega0) and the controller's init."""
+    q0, v0 = S.get(system or "omni").start_state(p)
+    return LoopState(q0, v0, ctrl.init(p))
 
 
-def field_parts(ctrl: control.Controller, p, t, y: LoopState):
+def field_parts(ctrl: control.Controller, p, t, y: LoopState, system=None):
     """The field with the ideal actuator: (dy, tau). The controller's tau drives the plant through
-    F = (1 + dT1) tau (robot.ideal_motor_force); the voltages are left to the grid points."""
+    the system's ideal force (omni: F = (1 + dT1) tau); the inputs are left to the grid points."""
+    system = S.get(system or "omni")
     tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, sensor(p, y))
-    q_ddot = robot.plant_acceleration(p, t, y.q_dot, robot.ideal_motor_force(p, tau))
+    q_ddot = system.acceleration(p, t, y.q, y.q_dot, system.ideal_force(p, y.q, tau))
     return LoopState(y.q_dot, q_ddot, ctrl_dot), tau
 
 
-def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none"):
+def _prepared(system, q):
+    return system.prepare(q) if system.prepare is not None else None
+
+
+def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup: str = "none", system=None):
     """The closed-loop field (t, y, with_out) -> (dy, GridPoint or None) for the integrator.
 
     saturation: None for the ideal actuator (no limit: F = (1 + dT1) tau exactly, U formed only
     at grid points), else 'hard' or 'smooth': the actuator stage with the limit p.U_max.
     anti_windup: 'freeze' stops the controller's state while a wheel saturates.
+    system: a System or name (None: the omni robot).
     """
-    parts = functools.partial(field_parts, ctrl)
+    system = S.get(system or "omni")
+    parts = functools.partial(field_parts, ctrl, system=system)
     # The four stages and the grid point call one jitted function of (p, t, y): JAX traces it,
     # and differentiates, batches and lowers its jaxpr, once instead of five times (a tune's train
     # step traces in half the time). XLA inlines the calls: the same program, the same values.
@@ -76,14 +94,14 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
     def limited_parts(p, t, y: LoopState):  # the actuator stage with the limit p.U_max
         meas = sensor(p, y)
         tau, ctrl_dot = ctrl.apply(p, y.ctrl, t, meas)
-        # the measured heading is the true one here: one sin/cos, computed once
-        sc = computed_once(sincos(y.q[2]), y.q[2])
-        U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
+        # the measured state is the true one here: what inputs and force share, computed once
+        aux = _prepared(system, y.q)
+        U_cmd = system.to_inputs(p, meas.q, tau, aux)
         U = actuator.saturate(U_cmd, p.U_max, saturation)
-        force = robot.motor_force(p, y.q[2], U, sc)
+        force = system.force(p, y.q, U, aux)
         if anti_windup == "freeze":
             ctrl_dot = _freeze(ctrl_dot, actuator.saturated(U_cmd, p.U_max))
-        return LoopState(y.q_dot, robot.plant_acceleration(p, t, y.q_dot, force), ctrl_dot), U, U_cmd
+        return LoopState(y.q_dot, system.acceleration(p, t, y.q, y.q_dot, force), ctrl_dot), U, U_cmd
 
     def field(t, y: LoopState, with_out: bool):
         if saturation is None:
@@ -91,13 +109,12 @@ def vector_field(con, ctrl: control.Controller, p, saturation=None, anti_windup:
             if not with_out:
                 return dy, None
             meas = sensor(p, y)
-            sc = computed_once(sincos(meas.q[2]), meas.q[2])
-            U = robot.voltages(tau, meas.q[2], p.L, p.T1, sc)
-            return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), None)
+            U = system.to_inputs(p, meas.q, tau, _prepared(system, meas.q))
+            return dy, GridPoint(tracking_error(con, p, t, y.q, system), U, ctrl.adaptive(p, y.ctrl), None)
         dy, U, U_cmd = limited_parts(p, t, y)
         if not with_out:
             return dy, None
-        return dy, GridPoint(tracking_error(con, p, t, y.q), U, ctrl.adaptive(p, y.ctrl), U_cmd)
+        return dy, GridPoint(tracking_error(con, p, t, y.q, system), U, ctrl.adaptive(p, y.ctrl), U_cmd)
     return field
 
 
@@ -138,10 +155,12 @@ def normals(key, j, n: int, dtype):
 
 
 def noisy(p, meas: control.Measurement, key, j) -> control.Measurement:
-    """The measurement plus Gaussian noise: std noise_q on (X, Y, theta), noise_v on the velocities."""
-    n = normals(key, j, 6, jnp.result_type(meas.q[0]))
+    """The measurement plus Gaussian noise: std noise_q on the coordinates (omni: X, Y, theta),
+    noise_v on the velocities (2n draws per sample)."""
+    k = len(meas.q)
+    n = normals(key, j, 2 * k, jnp.result_type(meas.q[0]))
     return control.Measurement(tuple(x + p.noise_q * n[i] for i, x in enumerate(meas.q)),
-                               tuple(v + p.noise_v * n[3 + i] for i, v in enumerate(meas.q_dot)))
+                               tuple(v + p.noise_v * n[k + i] for i, v in enumerate(meas.q_dot)))
 
 
 def noise_key(p, index):
@@ -151,7 +170,7 @@ def noise_key(p, index):
 
 
 def sampled_stages(con, ctrl: control.Controller, p, Tc: float, saturation: str, anti_windup: str,
-                   noise: bool, index=0):
+                   noise: bool, index=0, system=None):
     """The stages of sampled-data control, for integrate.solve_sampled.
 
     Returns (control_at_sample, hold_field, grid_point):
@@ -164,13 +183,14 @@ def sampled_stages(con, ctrl: control.Controller, p, Tc: float, saturation: str,
       grid_point(t, x, cs): what the metrics see on the dt grid.
     """
     key = noise_key(p, index) if noise else None
+    system = S.get(system or "omni")
 
     def control_at_sample(j, t_j, x, cs):
         meas = sensor(p, x)
         if noise:
             meas = noisy(p, meas, key, j)
         tau, cs_dot = ctrl.apply(p, cs, t_j, meas)
-        U_cmd = robot.voltages(tau, meas.q[2], p.L, p.T1)
+        U_cmd = system.to_inputs(p, meas.q, tau)
         U = actuator.saturate(U_cmd, p.U_max, saturation)
         if anti_windup == "freeze":
             cs_dot = _freeze(cs_dot, actuator.saturated(U_cmd, p.U_max))
@@ -179,11 +199,11 @@ def sampled_stages(con, ctrl: control.Controller, p, Tc: float, saturation: str,
 
     def hold_field(U):
         def field(t, x: LoopState, with_out: bool):
-            force = robot.motor_force(p, x.q[2], U)
-            return LoopState(x.q_dot, robot.plant_acceleration(p, t, x.q_dot, force), ()), None
+            force = system.force(p, x.q, U)
+            return LoopState(x.q_dot, system.acceleration(p, t, x.q, x.q_dot, force), ()), None
         return field
 
     def grid_point(t, x, cs):
-        return GridPoint(tracking_error(con, p, t, x.q), None, ctrl.adaptive(p, cs))
+        return GridPoint(tracking_error(con, p, t, x.q, system), None, ctrl.adaptive(p, cs))
 
     return control_at_sample, hold_field, grid_point

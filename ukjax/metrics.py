@@ -32,10 +32,26 @@ from . import actuator
 from .integrate import Observer
 from .numerics import safe_div, safe_hypot, safe_sqrt
 
-METRIC_NAMES = ("e_x_rms", "e_y_rms", "e_rms", "e_ss_rms", "e_max",
-                "U_A_rms", "U_B_rms", "U_C_rms", "U_rms", "U_tv", "U_peak", "alpha_max",
-                "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2", "t_settle", "overshoot",
-                "settled", "chattering", "lost", "hardware", "diverged")
+def names_for(errors=("x", "y"), inputs=("A", "B", "C")) -> tuple:
+    """The metric names of a system with these tracked-output and input names (System.errors,
+    System.inputs): e_<error>_rms and U_<input>_rms per component, the rest shared."""
+    return (tuple(f"e_{e}_rms" for e in errors) + ("e_rms", "e_ss_rms", "e_max")
+            + tuple(f"U_{i}_rms" for i in inputs)
+            + ("U_rms", "U_tv", "U_peak", "alpha_max", "U_peak_ss", "U_cmd_peak", "sat_frac", "U_excess2",
+               "t_settle", "overshoot", "settled", "chattering", "lost", "hardware", "diverged"))
+
+
+def metric_names(system=None) -> tuple:
+    """The metric names of a system (a System or name; None: the omni robot, METRIC_NAMES)."""
+    if system is None:
+        return METRIC_NAMES
+    from . import system as S
+    sys_ = S.get(system)
+    return names_for(sys_.errors, sys_.inputs)
+
+
+#: The omni robot's metrics (the paper's Table 2 and the hardware metrics).
+METRIC_NAMES = names_for()
 #: Boolean metrics (the rest are floats).
 FLAG_METRICS = ("settled", "chattering", "lost", "hardware", "diverged")
 #: Metrics every rollout returns, whatever it was asked for (from the result code and the config).
@@ -57,9 +73,9 @@ LOST_MIN_SIZE = 0.05  # [m]
 
 
 class GridPoint(NamedTuple):
-    """What the metrics see at a grid point: the tracking error, the wheel voltages, alpha_tilde."""
-    e: tuple        # (e_x, e_y) [m]
-    U: Optional[tuple]      # applied (U_A, U_B, U_C) [V]; None in sampled mode (the holds count)
+    """What the metrics see at a grid point: the tracking error, the inputs, alpha_tilde."""
+    e: tuple        # the tracking error's components (omni: e_x, e_y [m])
+    U: Optional[tuple]      # applied inputs (omni: U_A, U_B, U_C [V]); None in sampled mode (the holds count)
     alpha: tuple    # alpha_tilde components [-]
     U_cmd: Optional[tuple] = None  # commanded voltages, when the actuator has a limit
 
@@ -67,9 +83,8 @@ class GridPoint(NamedTuple):
 class Acc(NamedTuple):
     """Metric accumulators (trapezoidal sums and running maxima); None for one the run does not
     keep (``table2``'s needs)."""
-    ex2: jax.Array      # integral of e_x^2
-    ey2: jax.Array      # integral of e_y^2
-    u2: tuple           # integrals of U_A^2, U_B^2, U_C^2 (applied)
+    e2: tuple           # integrals of each error component squared (omni: e_x^2, e_y^2)
+    u2: tuple           # integrals of each applied input squared (omni: U_A^2, U_B^2, U_C^2)
     ess2: jax.Array     # integral of ||e||^2 over t >= t_s
     e_max: jax.Array    # max ||e|| over t >= t_s
     alpha_max: jax.Array
@@ -84,8 +99,16 @@ class Acc(NamedTuple):
 
 #: The metrics each accumulator serves (``table2`` keeps an accumulator only for a metric it needs).
 #: Without a limit U_cmd_peak is U_peak (u_peak) and the limit metrics are constants.
+def serves(names=None) -> dict:
+    """SERVES for a system's metric names (its e_<error>_rms and U_<input>_rms)."""
+    names = METRIC_NAMES if names is None else names
+    per_e = tuple(n for n in names if n.startswith("e_") and n.endswith("_rms") and n not in ("e_rms", "e_ss_rms"))
+    per_u = tuple(n for n in names if n.startswith("U_") and n.endswith("_rms") and n != "U_rms")
+    return dict(SERVES, e2=per_e + ("e_rms",), u2=per_u)
+
+
 SERVES = {
-    "ex2": ("e_x_rms", "e_rms"), "ey2": ("e_y_rms", "e_rms"), "u2": ("U_A_rms", "U_B_rms", "U_C_rms"),
+    "e2": ("e_x_rms", "e_y_rms", "e_rms"), "u2": ("U_A_rms", "U_B_rms", "U_C_rms"),
     "ess2": ("e_ss_rms",), "e_max": ("e_max",), "alpha_max": ("alpha_max",),
     "u2_all": ("U_rms",),
     "u_peak": ("U_peak", "U_cmd_peak"), "u_peak_ss": ("U_peak_ss", "chattering"), "t_out": ("t_settle", "settled"),
@@ -96,14 +119,15 @@ SERVES = {
 _ALIASES = {"u2_all": "u2", "e_max_lost": "e_max"}
 
 
-def check_needs(needs) -> tuple:
+def check_needs(needs, names=None) -> tuple:
     """``needs`` as a sorted tuple of metric names; ValueError for a name that is not a metric.
     'diverged' (the rollout's result code) and 'hardware' (the config) are always there, so they
-    are not listed."""
+    are not listed. names: the system's metric names (default: the omni robot's)."""
+    names = METRIC_NAMES if names is None else names
     needs = tuple(sorted(set(needs)))
-    bad = [n for n in needs if n not in METRIC_NAMES or n in ALWAYS]
+    bad = [n for n in needs if n not in names or n in ALWAYS]
     if bad:
-        known = ", ".join(n for n in METRIC_NAMES if n not in ALWAYS)
+        known = ", ".join(n for n in names if n not in ALWAYS)
         raise ValueError(f"unknown metric {bad[0]!r}; known: {known}")
     return needs
 
@@ -124,7 +148,7 @@ def _max_abs(U):
 
 
 def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
-           needs: Optional[tuple] = None, path_size=LOST_MIN_SIZE) -> Observer:
+           needs: Optional[tuple] = None, path_size=LOST_MIN_SIZE, names=None) -> Observer:
     """The Table-2 observer for parameters p (t_s, alpha0, U_max) and step h [s].
 
     Args:
@@ -136,22 +160,29 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
         accumulators they read are kept (SERVES): a gradient's rollout carries, updates and
         differentiates no more than its objective reads.
       path_size: the desired path's size [m] (see LOST_FRACTION).
+      names: the system's metric names (metric_names; default: the omni robot's), which fix the
+        numbers of error components and inputs.
     update(acc, k, t, y, g: GridPoint, last) adds grid point k; sample(acc, j, t_j, U, U_cmd)
     adds hold j; finalize(acc, n, h) -> metrics dict (METRIC_NAMES, or ``needs``, but 'diverged',
     which the rollout adds from its result code).
     """
-    zero = jnp.zeros_like(p.x0)
+    zero = jnp.zeros_like(p.t_s)
     sampled = control_period > 0
-    wanted = set(METRIC_NAMES) if needs is None else set(check_needs(needs))
-    keep = {_ALIASES.get(a, a) for a, ms in SERVES.items() if wanted & set(ms)}
+    names = METRIC_NAMES if names is None else names
+    serving = serves(names)
+    per_e = serving["e2"][:-1]
+    per_u = serving["u2"]
+    n_e, n_u = len(per_e), len(per_u)
+    wanted = set(names) if needs is None else set(check_needs(needs, names))
+    keep = {_ALIASES.get(a, a) for a, ms in serving.items() if wanted & set(ms)}
     if not limited:
         keep.discard("lim")
     h_update = control_period if sampled else h  # the time between two voltage updates
 
     def init():
         lim = (zero, zero, zero)
-        tv = (zero, (zero, zero, zero), jnp.zeros((), bool))
-        acc = Acc(zero, zero, (zero, zero, zero), zero, zero, p.alpha0 + zero, zero, zero,
+        tv = (zero, (zero,) * n_u, jnp.zeros((), bool))
+        acc = Acc((zero,) * n_e, (zero,) * n_u, zero, zero, p.alpha0 + zero, zero, zero,
                   zero - 1.0, jnp.zeros((), bool), zero, lim, tv)
         return acc._replace(**{a: None for a in Acc._fields if a not in keep})
 
@@ -169,18 +200,16 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
         return acc._replace(lim=lim)
 
     def update(acc: Acc, k, t, y, g: GridPoint, last):
-        ex, ey = g.e
-        en = safe_hypot(ex, ey)
+        en = safe_hypot(*g.e)
         ks = settle_index(p.t_s, h)
-        kf = k.astype(ex.dtype)
+        kf = k.astype(en.dtype)
         w = jnp.where((k == 0) | last, 0.5 * h, h)
         in_ss = kf >= ks
         w_ss = jnp.where(in_ss, jnp.where((kf == ks) | last, 0.5 * h, h), 0.0)
         inside = en <= p.settle_band
         acc = _replaced(
             acc,
-            ex2=lambda: acc.ex2 + w * ex * ex,
-            ey2=lambda: acc.ey2 + w * ey * ey,
+            e2=lambda: tuple(s + w * e * e for s, e in zip(acc.e2, g.e)),
             ess2=lambda: acc.ess2 + w_ss * en * en,
             e_max=lambda: jnp.where(in_ss, jnp.maximum(acc.e_max, en), acc.e_max),
             alpha_max=lambda: jnp.maximum(acc.alpha_max, functools.reduce(jnp.maximum, g.alpha)),
@@ -204,15 +233,18 @@ def table2(p, h: float, limited: bool = False, control_period: float = 0.0,
             return safe_sqrt(a / T)
 
         def u_tv():
-            return safe_div(acc.tv[0], 3.0 * t_ss)
+            return safe_div(acc.tv[0], float(n_u) * t_ss)
+
+        def _sum(xs):
+            return functools.reduce(lambda a, b: a + b, xs)
 
         out = {
-            "e_x_rms": lambda: rms(acc.ex2), "e_y_rms": lambda: rms(acc.ey2),
-            "e_rms": lambda: safe_sqrt(rms(acc.ex2) ** 2 + rms(acc.ey2) ** 2),
+            **{n: (lambda i=i: rms(acc.e2[i])) for i, n in enumerate(per_e)},
+            "e_rms": lambda: safe_sqrt(_sum([rms(a) ** 2 for a in acc.e2])),
             "e_ss_rms": lambda: safe_sqrt(safe_div(acc.ess2, t_ss)), "e_max": lambda: acc.e_max,
-            "U_A_rms": lambda: rms(acc.u2[0]), "U_B_rms": lambda: rms(acc.u2[1]),
-            "U_C_rms": lambda: rms(acc.u2[2]), "U_peak": lambda: acc.u_peak,
-            "U_rms": lambda: safe_sqrt((acc.u2[0] + acc.u2[1] + acc.u2[2]) / (3.0 * T)),
+            **{n: (lambda i=i: rms(acc.u2[i])) for i, n in enumerate(per_u)},
+            "U_peak": lambda: acc.u_peak,
+            "U_rms": lambda: safe_sqrt(_sum(acc.u2) / (float(n_u) * T)),
             "U_tv": u_tv,
             "chattering": lambda: u_tv() * h_update > CHATTER_FRACTION * jnp.maximum(acc.u_peak_ss, CHATTER_FLOOR_V),
             "lost": lambda: acc.e_max > LOST_FRACTION * jnp.maximum(path_size, LOST_MIN_SIZE),

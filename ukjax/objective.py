@@ -41,13 +41,26 @@ class Weights(NamedTuple):
     w_tv: float = 1.0     # weight of U_tv / (100 V/s), on hardware only (voltage limit or sampled control)
 
 
+def input_rms_names(m) -> list:
+    """The per-input RMS metrics of a metrics mapping (omni: U_A_rms, U_B_rms, U_C_rms), sorted."""
+    return sorted(k for k in m if k.startswith("U_") and k.endswith("_rms") and k != "U_rms")
+
+
+def _u_term(m, v):
+    names = input_rms_names(m)
+    total = m[names[0]] ** 2
+    for k in names[1:]:
+        total = total + m[k] ** 2
+    return v * safe_sqrt(total / float(len(names))) / U_REF
+
+
 #: The terms of J: (weight's name, the metrics the term reads, term(metrics, weight)). U_peak and
-#: U_excess2 default to 0 when absent.
+#: U_excess2 default to 0 when absent. The w_u term reads every per-input RMS (the omni robot's
+#: three wheels; ``needed``'s inputs).
 TERMS = (
     ("w_e", ("e_rms",), lambda m, v: v * m["e_rms"] / E_REF),
     ("w_ss", ("e_ss_rms",), lambda m, v: v * m["e_ss_rms"] / ESS_REF),
-    ("w_u", ("U_A_rms", "U_B_rms", "U_C_rms"),
-     lambda m, v: v * safe_sqrt((m["U_A_rms"] ** 2 + m["U_B_rms"] ** 2 + m["U_C_rms"] ** 2) / 3.0) / U_REF),
+    ("w_u", ("U_A_rms", "U_B_rms", "U_C_rms"), _u_term),
     ("w_alpha", ("alpha_max",), lambda m, v: v * m["alpha_max"]),
     ("w_peak", ("U_peak",), lambda m, v: v * m.get("U_peak", 0.0) / U_PEAK_REF),
     ("w_sat", ("U_excess2",), lambda m, v: v * m.get("U_excess2", 0.0) / U_REF ** 2),
@@ -69,11 +82,14 @@ def _used(v) -> bool:
     return not isinstance(v, (int, float)) or v != 0
 
 
-def needed(w: Weights = Weights(), hardware: bool = True) -> tuple:
+def needed(w: Weights = Weights(), hardware: bool = True, inputs=("A", "B", "C")) -> tuple:
     """The metrics J reads with weights w (a term of weight 0 reads nothing): what a rollout whose
     only use is J must compute (sim.Config.metrics). With every weight 0, J = 0 * e_rms.
-    hardware=False (a continuous run without a voltage limit): the U_tv term is 0 and reads nothing."""
-    terms = [(name, ms) for name, ms, _ in TERMS if _used(getattr(w, name)) and (hardware or name != "w_tv")]
+    hardware=False (a continuous run without a voltage limit): the U_tv term is 0 and reads nothing.
+    inputs: the system's input names (System.inputs; the omni robot's wheels by default)."""
+    per_u = tuple(f"U_{i}_rms" for i in inputs)
+    terms = [(name, per_u if name == "w_u" else ms) for name, ms, _ in TERMS
+             if _used(getattr(w, name)) and (hardware or name != "w_tv")]
     return tuple(sorted({m for _, ms in terms for m in ms})) or ("e_rms",)
 
 

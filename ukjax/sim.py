@@ -18,13 +18,15 @@ import jax.numpy as jnp
 
 from . import control, integrate, loop, xla
 from . import metrics as M
+from . import system as S
 from .numerics import computed_once
 from . import trajectory as traj
 from .metrics import METRIC_NAMES
 from .objective import objective
 from .params import Params, default_dt, default_params
 
-CONTROLLERS = ("arc", "pid")
+#: The registered controllers' names at import (the registry itself: control.CONTROLLERS).
+CONTROLLERS = tuple(control.CONTROLLERS)
 GAMMAS = ("eq51", "eq50")
 SATURATIONS = ("hard", "smooth")
 ANTI_WINDUP = ("none", "freeze")
@@ -35,7 +37,8 @@ class Config:
     """Static settings: they fix shapes and scan lengths (hashable; a jit static argument).
 
     Attributes:
-      trajectory: a registered trajectory name or a trajectory.Constraint; after construction
+      trajectory: a registered trajectory name or a trajectory.Constraint (None: the system's
+        default, the omni robot's circle); after construction
         it holds the Constraint itself, so jit caches are keyed by what runs (a re-registered
         name is a new Constraint and compiles anew).
       controller: 'arc' (adaptive robust, eqs. 25-29) or 'pid'.
@@ -58,8 +61,12 @@ class Config:
         'diverged' always). Only their accumulators run in the loop: ``tune`` gives its loss's
         rollouts objective.needed(weights), so the gradient carries and differentiates no
         metric the loss does not read.
+      system: a registered system name or a system.System (default: the paper's omni robot);
+        after construction it holds the System itself.
+      law: the adaptive law of an adaptive controller (control.LAWS: 'eq29', the paper's, or
+        'state-leakage').
     """
-    trajectory: Union[str, traj.Constraint] = "circle"
+    trajectory: Union[str, traj.Constraint, None] = None
     controller: str = "arc"
     gamma: str = "eq51"
     T: float = 20.0
@@ -73,14 +80,27 @@ class Config:
     voltage_limit: bool = False
     sensor_noise: bool = False
     metrics: Optional[tuple] = None
+    system: Union[str, S.System] = "omni"
+    law: str = "eq29"
 
     def __post_init__(self):
-        con = traj.get(self.trajectory)
+        sys_ = S.get(self.system)
+        object.__setattr__(self, "system", sys_)
+        con = traj.get(sys_.default_trajectory if self.trajectory is None else self.trajectory)
         object.__setattr__(self, "trajectory", con)
+        if traj.BUILTIN.get(con.name) is con and con.name not in sys_.trajectories:
+            raise ValueError(f"the system {sys_.name!r} follows the trajectories {', '.join(sys_.trajectories)}; "
+                             f"got {con.name!r}")
         if self.dt is None:
-            object.__setattr__(self, "dt", default_dt(con.name))
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r}; known: {', '.join(CONTROLLERS)}")
+            object.__setattr__(self, "dt", default_dt(con.name, sys_.name))
+        if self.controller not in control.CONTROLLERS:
+            raise ValueError(f"unknown controller {self.controller!r}; known: {', '.join(control.CONTROLLERS)}")
+        spec = control.CONTROLLERS[self.controller]
+        if spec.fully_actuated and not sys_.fully_actuated:
+            raise ValueError(f"controller {self.controller!r} needs a fully actuated system; {sys_.name!r} is "
+                             "underactuated (use --controller arc)")
+        if self.law not in control.LAWS:
+            raise ValueError(f"unknown adaptive law {self.law!r}; known: {', '.join(control.LAWS)}")
         if self.gamma not in GAMMAS:
             raise ValueError(f"unknown gamma {self.gamma!r}; known: {', '.join(GAMMAS)}")
         for name in ("T", "dt", "max_state"):
@@ -94,8 +114,8 @@ class Config:
             raise ValueError(f"T must be a whole multiple of dt, got T={self.T:g}, dt={self.dt:g} "
                              f"({steps:.6g} steps); try dt = {self.T / max(1, round(steps)):.6g}")
         _check_count("record_every", self.record_every)
-        if self.controller == "pid" and con.path is None:
-            raise ValueError("the PID baseline needs a trajectory with a desired path")
+        if spec.needs_path and con.path is None:
+            raise ValueError(f"the controller {self.controller!r} needs a trajectory with a desired path")
         if self.saturation not in SATURATIONS:
             raise ValueError(f"unknown saturation {self.saturation!r}; known: {', '.join(SATURATIONS)}")
         if self.anti_windup not in ANTI_WINDUP:
@@ -124,7 +144,7 @@ class Config:
         if self.metrics is not None:
             if isinstance(self.metrics, str):
                 raise ValueError(f"metrics must be a tuple of metric names, got the string {self.metrics!r}")
-            object.__setattr__(self, "metrics", M.check_needs(self.metrics))
+            object.__setattr__(self, "metrics", M.check_needs(self.metrics, self.metric_names))
 
     @property
     def sampled(self) -> bool:
@@ -162,6 +182,11 @@ class Config:
         return self.trajectory.name
 
     @property
+    def metric_names(self) -> tuple:
+        """The metrics of this Config's system (metrics.metric_names)."""
+        return M.METRIC_NAMES if self.system.name == "omni" else M.metric_names(self.system)
+
+    @property
     def n_alpha(self) -> int:
         return 1 if self.gamma == "eq51" else 3
 
@@ -179,6 +204,13 @@ def check_run(cfg: Config, p: Params) -> None:
     noisy = float(p.noise_q) > 0 or float(p.noise_v) > 0
     if noisy and not cfg.sampled:
         raise ValueError("noise_q and noise_v need sampled control (a control_period > 0)")
+
+
+def check_params_type(cfg: Config, p) -> None:
+    """ValueError when p is not of cfg's system's parameter type (a robot's Params for the carts)."""
+    if not isinstance(p, cfg.system.params):
+        raise ValueError(f"the system {cfg.system.name!r} takes {cfg.system.params.__name__} parameters, got "
+                         f"{type(p).__name__} (use default_params(system={cfg.system.name!r}))")
 
 
 def with_hardware(cfg: Config, p: Params) -> Config:
@@ -231,30 +263,37 @@ def rollout(cfg: Config, p: Params, index=0, *, remat_every: int = 0):
       record: Record of the decimated trajectory (t = 0, R dt, 2 R dt, ..., T), or None.
     """
     _check_count("remat_every", remat_every)
-    p = Params(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
+    ptype = type(p)
+    p = ptype(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in p))
     zero = _spread_zero(p, index)
     # reverse mode (remat_every > 0): the zero has no tangent, so only the differentiated fields carry
     # one (the spread zero's tangent is zero, but every field's would be computed and transposed:
     # 1.4x slower). Forward mode (jacfwd) keeps it: there every field's tangent batched over the
     # gains fuses better, as _spread_zero says of vmap.
     spread = jax.lax.stop_gradient(zero) if remat_every else zero
-    p = Params(*(v + spread for v in p))
+    p = ptype(*(v + spread for v in p))
     if cfg.record_every and not (cfg.record_every < cfg.n_steps):
         raise ValueError("record_every must be smaller than the number of steps")
-    con = cfg.constraint
-    ctrl = control.make(con, cfg.controller, cfg.gamma)
-    y0 = loop.initial_state(ctrl, p)
+    con, system = cfg.constraint, cfg.system
+    ctrl = control.CONTROLLERS[cfg.controller].factory(cfg)
+    y0 = loop.initial_state(ctrl, p, system)
     compensate = "q" if y0.q[0].dtype == jnp.float32 else None
     observer = M.table2(p, cfg.step, limited=cfg.voltage_limit, control_period=cfg.control_period,
-                        needs=cfg.metrics, path_size=path_size(con, cfg.n_steps * cfg.step))
+                        needs=cfg.metrics, path_size=path_size(con, cfg.n_steps * cfg.step),
+                        names=cfg.metric_names)
+
+    def reference(q, e):  # the desired output: the tracked output minus the error
+        return (q[:2] if con.output is None else jnp.stack(traj.tracked_output(con, q))) - e
+
     if cfg.sampled:
         at_sample, hold_field, grid_point = loop.sampled_stages(
-            con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index)
+            con, ctrl, p, cfg.control_period, cfg.saturation, cfg.anti_windup, cfg.sensor_noise, index,
+            system)
 
         def record(t, x, cs, U):
             g = grid_point(t, x, cs)
             q, e = jnp.stack(x.q), jnp.stack(g.e)
-            return Record(t, q, jnp.stack(x.q_dot), jnp.stack(g.alpha), jnp.stack(U), e, q[:2] - e)
+            return Record(t, q, jnp.stack(x.q_dot), jnp.stack(g.alpha), jnp.stack(U), e, reference(q, e))
 
         metrics, code, recs = integrate.solve_sampled(
             at_sample, hold_field, grid_point, y0._replace(ctrl=()), y0.ctrl, cfg.n_samples,
@@ -262,12 +301,13 @@ def rollout(cfg: Config, p: Params, index=0, *, remat_every: int = 0):
             record=record, record_every=cfg.record_every, remat_every=remat_every,
             compensate=compensate)
     else:
-        field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup)
+        field = loop.vector_field(con, ctrl, p, cfg.saturation if cfg.voltage_limit else None, cfg.anti_windup,
+                                  system)
 
         def record(t, y):
             _, g = field(t, y, True)
             q, e = jnp.stack(y.q), jnp.stack(g.e)
-            return Record(t, q, jnp.stack(y.q_dot), jnp.stack(g.alpha), jnp.stack(g.U), e, q[:2] - e)
+            return Record(t, q, jnp.stack(y.q_dot), jnp.stack(g.alpha), jnp.stack(g.U), e, reference(q, e))
 
         metrics, code, recs = integrate.solve(
             field, y0, cfg.n_steps, cfg.step, observer, max_state=cfg.max_state,
@@ -308,7 +348,7 @@ def _path_size(con, T: float) -> float:
     return float(0.5 * np.max(xy.max(axis=0) - xy.min(axis=0)))
 
 
-def _spread_zero(p: Params, index):
+def _spread_zero(p, index):
     """An exact zero that depends on every field of p and on the rollout index; p with it added
     to each field has every field batched whenever any field (or the index) is (v + 0 = v, so no
     number changes).
@@ -374,7 +414,8 @@ def simulate(cfg: Config = Config(), params: Optional[Params] = None, record_eve
     if record_every:
         cfg = dataclasses.replace(cfg, record_every=int(record_every))
     if params is None:
-        params = default_params(cfg.trajectory)
+        params = default_params(cfg.trajectory, system=cfg.system)
+    check_params_type(cfg, params)
     check_run(cfg, params)
     cfg = with_hardware(cfg, params)
     metrics, rec = _rollout_jit(cfg, params)

@@ -55,6 +55,8 @@ class Constraint:
         the errors are measured against the start point.
       geometry: closed forms of the constraint's matrices (a ``Geometry``), or None for the
         general forms (``GENERAL``). ``path_constraint`` supplies ``PLANAR``.
+      output: q -> the tracked output compared with ``path`` (a tuple); None: (q_1, q_2), the
+        position in the plane.
     Equality and hashing are by identity: a Config holding a Constraint is keyed by what runs.
     """
     name: str
@@ -62,11 +64,17 @@ class Constraint:
     c: Callable
     path: Optional[Callable] = None
     geometry: Optional[Geometry] = None
+    output: Optional[Callable] = None
 
     @property
     def planar(self) -> bool:
         """True when the closed-form planar servo geometry (A = [I2 0]) is used."""
         return self.geometry is PLANAR
+
+
+def tracked_output(con: Constraint, q) -> tuple:
+    """What the tracking error compares with the path: con.output(q), or (q_1, q_2)."""
+    return tuple(con.output(q)) if con.output is not None else (q[0], q[1])
 
 
 def time_derivative(f, t):

@@ -10,6 +10,7 @@ import math
 import os
 
 from .. import params as P
+from .. import system as S
 from .. import specs
 from ..metrics import LOST_FRACTION
 from . import messages
@@ -75,16 +76,17 @@ def _read_json(path: str, duplicates=None):
     return data
 
 
-def read_gains(path: str, duplicates=None) -> tuple:
+def read_gains(path: str, duplicates=None, names=None) -> tuple:
     """Read a gains file (JSON). Returns (controller or None, {name: float}).
 
     duplicates: a list that receives the keys given twice (warned by the caller after validation).
+    names: the parameter names of the run's system (default: the omni robot's).
     """
     data = _read_json(path, duplicates)
     if isinstance(data, dict) and not isinstance(data.get("controller", ""), (str, type(None))):
         raise ValueError(f"gains file {path!r}: 'controller' must be a string, got "
                          f"{type(data['controller']).__name__}")
-    return P.gains_from_mapping(data, f"gains file {path!r}")
+    return P.gains_from_mapping(data, f"gains file {path!r}", names)
 
 
 #: Hardware settings (static Config fields) with their defaults; a gains file may carry them
@@ -127,7 +129,7 @@ def resolve_controller(controller, gains_controller, gains_path=None) -> str:
 
 
 def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused: bool = True,
-                warnings: list | None = None):
+                warnings: list | None = None, system=None):
     """Resolve a command's parameters. Returns (controller, Params).
 
     Args:
@@ -137,15 +139,17 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
       warn_unused: warn (after validation) about parameters the controller ignores.
       warnings: a list that receives the warnings instead of printing them, for a command that
         checks more before it may warn (bad input: one error line, no warning before it).
+      system: the system's name (None: the omni robot); the parameters are of its type.
     """
     def warn(msg):
         warnings.append(msg) if warnings is not None else messages.warn(cmd, msg)
 
     dup_keys, repeated = [], []
-    gains_controller, overrides = read_gains(gains, dup_keys) if gains else (None, {})
+    names = P.param_names(S.get(system or "omni").params)
+    gains_controller, overrides = read_gains(gains, dup_keys, names) if gains else (None, {})
     ctrl = resolve_controller(controller, gains_controller, gains)
     overrides.update(parse_sets(sets, repeated))
-    p = P.default_params(trajectory, **overrides)
+    p = P.default_params(trajectory, system=system, **overrides)
     # warnings after validation (bad input: one error line, no warning before it)
     if dup_keys:
         warn(f"gains file {gains!r} gives {', '.join(sorted(set(dup_keys)))} more than once; "

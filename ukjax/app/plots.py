@@ -97,10 +97,11 @@ def path_figure(records, title=""):
     return fig
 
 
-def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
+def axis_figure(records, axis, zoom=(8.0, 10.0), title="", name=None):
     """X(t) or Y(t) against the ideal (paper Figs. 3-4, 11-12), with a zoomed inset.
 
-    Args: records {name: record}; axis 0 (X) or 1 (Y); zoom (t0, t1) window of the inset [s].
+    Args: records {name: record}; axis 0 (X) or 1 (Y); zoom (t0, t1) window of the inset [s];
+    name: the coordinate's name on the axis (default X or Y).
     """
     first = next(iter(records.values()))
     t = first["t"]
@@ -113,7 +114,7 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     for name, tt, v in series:
         st, lb = _style(name)
         ax.plot(tt, v, label=lb, **st)
-    name = "XY"[axis]
+    name = name or "XY"[axis]
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{name} [m]")
     ax.grid(alpha=0.3)
@@ -133,10 +134,11 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     return fig
 
 
-def voltage_figure(records, title="", U_max=None):
+def voltage_figure(records, title="", U_max=None, inputs=("A", "B", "C"), unit="V"):
     """Wheel voltages U_A, U_B, U_C over time (paper Fig. 5), one panel per wheel; a finite
-    U_max [V] is drawn as dashed lines at +-U_max."""
-    fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.0), sharex=True)
+    U_max [V] is drawn as dashed lines at +-U_max. inputs, unit: another system's inputs."""
+    fig, axes = plt.subplots(len(inputs), 1, figsize=(6.4, 2.0 * len(inputs)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     limit = U_max is not None and np.isfinite(U_max)
     for i, ax in enumerate(axes):
         for name, rec in records.items():
@@ -145,8 +147,8 @@ def voltage_figure(records, title="", U_max=None):
         if limit:
             for sgn in (1, -1):
                 ax.axhline(sgn * U_max, color="k", ls="--", lw=0.8,
-                           label=f"$\\pm U_{{max}}$ = {U_max:g} V" if (i, sgn) == (0, 1) else None)
-        ax.set_ylabel(f"$U_{'ABC'[i]}$ [V]")
+                           label=f"$\\pm U_{{max}}$ = {U_max:g} {unit}" if (i, sgn) == (0, 1) else None)
+        ax.set_ylabel(f"$U_{{{inputs[i]}}}$ [{unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")

@@ -32,7 +32,13 @@ TABLE_ROWS = [("e_x_rms", "e_x RMS [m]"), ("e_y_rms", "e_y RMS [m]"), ("e_rms", 
 
 def config_dict(cfg: Config, p: Params) -> dict:
     """Every resolved value of a run (for metrics.json and reports)."""
-    return {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.n_steps * cfg.step,
+    extra = {}
+    if cfg.system.name != "omni":  # the omni robot's runs keep the keys (and fingerprints) they had
+        extra["system"] = cfg.system.name
+    if cfg.law != "eq29":
+        extra["law"] = cfg.law
+    return {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "gamma": cfg.gamma, **extra,
+            "T": cfg.n_steps * cfg.step,
             "dt": cfg.step, "n_steps": cfg.n_steps, "integrator": "RK4 (fixed step)",
             "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
             "hardware": hardware_dict(cfg),
@@ -51,11 +57,13 @@ def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None):
 
     numbers: optional dict name -> figure number (paper numbering) used in file names.
     """
-    return draw_rollout_figures(out, records, cfg.trajectory_name, cfg.n_steps * cfg.step, prefix, numbers)
+    return draw_rollout_figures(out, records, cfg.trajectory_name, cfg.n_steps * cfg.step, prefix, numbers,
+                                system=cfg.system)
 
 
-def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=None):
-    """write_rollout_figures from plain values (trajectory name, horizon T [s])."""
+def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=None, system=None):
+    """write_rollout_figures from plain values (trajectory name, horizon T [s]); system: the
+    System of the runs (None: the omni robot), whose inputs and tracked output are drawn."""
     from . import plots
     names = numbers or {"path": "path", "x": "x", "y": "y", "U": "voltages", "e": "error", "alpha": "alpha"}
     zoom = (0.0, 1.5) if T > 6 else None
@@ -68,12 +76,22 @@ def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=N
         files.save_figure(fig, path)
         written.append(path)
 
-    save(plots.path_figure(records, title=f"{traj}: trajectory of the robot centre"), "path")
-    save(plots.axis_figure(records, 0, zoom=zoom, title=f"{traj}: X(t)"), "x")
-    save(plots.axis_figure(records, 1, zoom=zoom, title=f"{traj}: Y(t)"), "y")
+    planar = system is None or tuple(system.errors) == ("x", "y")
+    if planar:
+        save(plots.path_figure(records, title=f"{traj}: trajectory of the robot centre"), "path")
+        save(plots.axis_figure(records, 0, zoom=zoom, title=f"{traj}: X(t)"), "x")
+        save(plots.axis_figure(records, 1, zoom=zoom, title=f"{traj}: Y(t)"), "y")
+    else:  # the tracked output (e.g. the carts' s = x1 + x2) against its reference
+        outs = {n: dict(r, q=r["x_d"] + r["e"]) for n, r in records.items()}
+        for i, e in enumerate(system.errors[:2]):
+            save(plots.axis_figure(outs, i, zoom=zoom, title=f"{traj}: {e}(t)", name=e), "xy"[i])
     if "U" in names:
         lim = next(iter(records.values())).get("U_max")  # the limit drawn as +-U_max (None or inf: none)
-        save(plots.voltage_figure(records, title=f"{traj}: wheel voltages", U_max=lim), "U")
+        if system is None or system.name == "omni":
+            save(plots.voltage_figure(records, title=f"{traj}: wheel voltages", U_max=lim), "U")
+        else:
+            save(plots.voltage_figure(records, title=f"{traj}: inputs", U_max=lim, inputs=system.inputs,
+                                      unit=system.input_unit), "U")
     save(plots.error_figure(records, title=f"{traj}: tracking error $\\|e(t)\\|$",
                             t_s=next(iter(records.values())).get("t_s")), "e")
     if "arc" in records and "alpha" in names:
@@ -128,7 +146,8 @@ def _record_every(record_every, n_steps: int, steps_per_sample: int = 0) -> int:
 
 def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
                      dt=None, x32=False, gamma="eq51", record_every=None, control_period=None,
-                     delay=None, saturation=None, anti_windup=None, overwrite=False):
+                     delay=None, saturation=None, anti_windup=None, overwrite=False, system="omni",
+                     law="eq29"):
     """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
 
     Args (the parsed flags): out folder; trajectory; controller (None: the gains file's, else
@@ -136,7 +155,8 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
       x32 (JAX is configured by cli.py before this runs); gamma; record_every;
       control_period [s], delay [periods], saturation, anti_windup (None: the gains file's
       "hardware" setting, else the default; common.resolve_hardware); overwrite (replace
-      another run's outputs in out: files.locked_output).
+      another run's outputs in out: files.locked_output); system (a registered system's name);
+      law (ARC's adaptive law).
     Raises: ValueError / OSError with a one-line message, before anything is written (and
       before any compute: bad values, a folder held or holding another run, a run too big).
     Outputs appear together: they are written into a staging folder inside out and moved into
@@ -144,10 +164,11 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
     """
     # Config first (as before): bad names and numbers of the run are reported before the gains
     cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
-                 T=T, dt=dt)
+                 T=T, dt=dt, system=system, law=law)
     cfg = dataclasses.replace(cfg, record_every=_record_every(record_every, cfg.n_steps))
     warnings = []  # printed once every check has passed
-    ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set, warnings=warnings)
+    ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set, warnings=warnings,
+                                 system=system)
     hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
                                  saturation=saturation, anti_windup=anti_windup)
     cfg = dataclasses.replace(cfg, controller=ctrl, **hw)
