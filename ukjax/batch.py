@@ -29,7 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import xla
-from .params import PARAM_NAMES, Params
+from .params import Params
 from .metrics import FLAG_METRICS
 from .objective import objective
 from .sim import Config, rollout
@@ -62,12 +62,13 @@ def device_mesh(devices: Optional[int] = None) -> Mesh:
     return Mesh(np.array(devs[:n]), ("batch",))
 
 
-def in_axes_for(swept: Sequence[str]) -> Params:
-    """The vmap in_axes pytree: 0 on the swept fields, None elsewhere."""
-    unknown = sorted(set(swept) - set(PARAM_NAMES))
+def in_axes_for(swept: Sequence[str], ptype: type = Params) -> Params:
+    """The vmap in_axes pytree: 0 on the swept fields, None elsewhere (ptype: the system's
+    parameter type)."""
+    unknown = sorted(set(swept) - set(ptype._fields))
     if unknown:
         raise ValueError(f"unknown parameter {unknown[0]!r}")
-    return Params(*(0 if f in swept else None for f in PARAM_NAMES))
+    return ptype(*(0 if f in swept else None for f in ptype._fields))
 
 
 def _float_metrics(m: dict) -> dict:
@@ -100,7 +101,7 @@ def batched_fn(cfg: Config, swept: Sequence[str], wrt: Sequence[str] = ()) -> Ca
     d_col = np.array([col[n] for n in wrt], dtype=np.int32)
 
     def one(x, base, index):
-        p = Params(*(x[col[f]] if f in col else getattr(base, f) for f in PARAM_NAMES))
+        p = type(base)(*(x[col[f]] if f in col else getattr(base, f) for f in base._fields))
         metrics, _ = rollout(cfg, p, index)
         return dict(metrics, objective=objective(metrics))
 
@@ -231,7 +232,7 @@ def run_chunk(runner: Runner, values: np.ndarray, base: Params, start: int = 0) 
         raise ValueError(f"run_chunk: expected (<= {runner.rows}, {len(runner.swept)}) values, got {values.shape}")
     if n < runner.rows:  # pad with copies of the last row: valid values, same compiled shape
         values = np.concatenate([values, np.repeat(values[-1:], runner.rows - n, axis=0)])
-    base = Params(*(np.asarray(v, dtype=runner.dtype) for v in base))
+    base = type(base)(*(np.asarray(v, dtype=runner.dtype) for v in base))
     index = (start + np.arange(runner.rows)).astype(np.int32)
     src, pos = _layout(runner)
     out = runner.fn(_to_device(runner, values[src]), base, _to_device(runner, index[src]))

@@ -177,9 +177,10 @@ def _system(p):
     """--system and --law (issue 31): the registries' names."""
     from . import control, system
     names = system.names()
-    p.add_argument("--system", default="omni", metavar=_braces(names),
+    p.add_argument("--system", default=None, metavar=_braces(names),
                    type=_choice("--system", names, "unknown system {value!r}; known: {known}"),
-                   help="the mechanical system: " + "; ".join(f"{n}: {system.get(n).description}" for n in names))
+                   help="the mechanical system (default: the gains file's, else omni): "
+                   + "; ".join(f"{n}: {system.get(n).description}" for n in names))
     laws = tuple(control.LAWS)
     p.add_argument("--law", default="eq29", metavar=_braces(laws),
                    type=_choice("--law", laws, "unknown adaptive law {value!r}; known: {known}"),
@@ -284,6 +285,10 @@ def build_parser():
     p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
+    from . import system as _sys
+    p.add_argument("--system", default=None, metavar=_braces(_sys.names()),
+                   type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
+                   help="the spec's mechanical system (default: the spec's [sweep] system, else omni)")
     _hardware(p)
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
@@ -368,9 +373,8 @@ def main(argv=None):
     except SystemExit as exc:  # --help, --version, or a usage error (already printed, one line)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     kwargs = {k: v for k, v in vars(args).items() if k != "command"}
-    if "trajectory" in kwargs and kwargs["trajectory"] is None:  # the system's default trajectory
-        from . import system
-        kwargs["trajectory"] = system.get(kwargs.get("system") or "omni").default_trajectory
+    if kwargs.get("trajectory", "") is None and "system" not in kwargs:  # commands with --system resolve it
+        kwargs["trajectory"] = "circle"
     try:
         _check_xla_flags()  # before any command touches its --out (XLA would end the process later)
         _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))

@@ -241,7 +241,7 @@ def _units(names):
     return {n: PARAM_INFO[n][0] for n in names}
 
 
-_ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "k_e", "lam", "alpha0")
+_ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "lam", "alpha0", "k_e")  # k_e: the 'state-leakage' law's
 register(ControllerSpec(
     "arc", lambda cfg: arc_controller(cfg.constraint, cfg.gamma, cfg.system, cfg.law),
     _ARC_GAINS, _units(_ARC_GAINS), _ARC_GAINS,

@@ -131,13 +131,15 @@ MAY_BE_INF = ("U_max",)
 #: Hardware parameters: read by every controller's loop, not by one controller's law.
 HARDWARE = ("U_max", "noise_q", "noise_v", "noise_seed")
 
-ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "k_e", "lam", "alpha0")
+#: ARC's gains (the paper's law); LAW_GAINS: those of the other adaptive laws (control.LAWS)
+ARC_GAINS = ("Omega", "k_c", "eps", "k_a", "k_b", "lam", "alpha0")
+LAW_GAINS = ("k_e",)
 PID_GAINS = ("Kp", "Ki", "Kd")
 #: The metrics' own parameters.
 METRIC_PARAMS = ("t_s", "settle_band")
 #: The fields every system's parameter type shares, by owner, in this order (between its plant
 #: and its start): the controllers' gains, the hardware and the metrics.
-SHARED = ARC_GAINS + PID_GAINS + HARDWARE + METRIC_PARAMS
+SHARED = ARC_GAINS[:5] + LAW_GAINS + ARC_GAINS[5:] + PID_GAINS + HARDWARE + METRIC_PARAMS
 #: The omni robot's own fields: its plant (before SHARED) and its start (after).
 OMNI_PLANT = ("m", "dm", "I", "L", "T1", "T2", "dT1", "dT2", "fx", "fy", "ftheta")
 OMNI_START = ("x0", "y0", "theta0", "vx0", "vy0", "omega0")

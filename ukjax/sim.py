@@ -84,7 +84,7 @@ class Config:
     law: str = "eq29"
 
     def __post_init__(self):
-        sys_ = S.get(self.system)
+        sys_ = S.get(self.system or "omni")
         object.__setattr__(self, "system", sys_)
         con = traj.get(sys_.default_trajectory if self.trajectory is None else self.trajectory)
         object.__setattr__(self, "trajectory", con)

@@ -63,7 +63,7 @@ from .params import MAY_BE_INF, PARAM_NAMES, default_params, unused_params, vali
 from .sim import METRIC_NAMES, Config, check_run
 
 TABLES = ("sweep", "fixed", "grid", "random", "heatmap")
-SWEEP_KEYS = ("trajectory", "controller", "gamma", "T", "dt", "max_state",
+SWEEP_KEYS = ("trajectory", "controller", "gamma", "system", "law", "T", "dt", "max_state",
               "control_period", "delay", "saturation", "anti_windup")
 #: [sweep] keys that are the hardware settings (the command's flags override them)
 HARDWARE_KEYS = ("control_period", "delay", "saturation", "anti_windup")
@@ -73,6 +73,13 @@ STATIC_AXES = ("control_period", "delay")
 REDUCE = ("min", "mean", "max")
 #: metrics a heatmap may show (every float metric of a batch: sim.rollout's and the objective)
 FLOAT_METRICS = tuple(m for m in METRIC_NAMES if m not in FLAG_METRICS) + ("objective",)
+
+
+def float_metrics(cfg=None) -> tuple:
+    """The float metrics of a Config's system (FLOAT_METRICS for the omni robot)."""
+    if cfg is None or cfg.system.name == "omni":
+        return FLOAT_METRICS
+    return tuple(m for m in cfg.metric_names if m not in FLAG_METRICS) + ("objective",)
 #: boolean outputs (per rollout): settled, chattering, lost, hardware, diverged
 FLAGS = tuple(FLAG_METRICS)
 #: the flags that keep a cell from being a heatmap's best cell (any of its rollouts raised; a
@@ -194,11 +201,11 @@ def _int(x, what, lo=1, hi=None):
 SEED_MAX = 2 ** 63 - 1
 
 
-def _param_name(name, table):
+def _param_name(name, table, names=PARAM_NAMES):
     if name in STATIC_AXES:
         raise ValueError(f"[{table}]: {name} is a static setting: give it in [sweep] (or as a [grid] axis)")
-    if name not in PARAM_NAMES:
-        raise ValueError(f"[{table}]: unknown parameter {name!r}; known: {', '.join(PARAM_NAMES)}")
+    if name not in names:
+        raise ValueError(f"[{table}]: unknown parameter {name!r}; known: {', '.join(names)}")
     return name
 
 
@@ -304,10 +311,10 @@ def sample_random(random: dict) -> dict:
     return out
 
 
-def _check_values(trajectory, fixed, grid, samples):
+def _check_values(trajectory, fixed, grid, samples, system=None):
     """Every value that can occur must pass params.validate (per field; coupled checks at the extremes)."""
     try:
-        default_params(trajectory, **fixed)
+        default_params(trajectory, system=system, **fixed)
         values = dict(grid, **samples)
         seeds = np.asarray(values.get("noise_seed", []), float)
         if np.any(seeds != np.round(seeds)):
@@ -315,17 +322,19 @@ def _check_values(trajectory, fixed, grid, samples):
             raise ValueError(f"parameter noise_seed must be an integer in [0, 2^32), got {bad}")
         for name, vals in values.items():
             for v in (float(np.min(vals)), float(np.max(vals))):
-                default_params(trajectory, **{**fixed, name: v})
+                default_params(trajectory, system=system, **{**fixed, name: v})
         # |dm| < m couples two fields: check the worst case over the swept values
-        base = default_params(trajectory, **fixed)
-        dm = values.get("dm", np.array([base.dm]))
-        m = values.get("m", np.array([base.m]))
-        validate(base._replace(dm=float(np.max(np.abs(dm))), m=float(np.min(m))))
+        base = default_params(trajectory, system=system, **fixed)
+        mass = getattr(system, "mass", "m")
+        if "dm" in base._fields and mass in base._fields:
+            dm = values.get("dm", np.array([base.dm]))
+            m = values.get(mass, np.array([getattr(base, mass)]))
+            validate(base._replace(**{"dm": float(np.max(np.abs(dm))), mass: float(np.min(m))}))
     except ValueError as err:
         raise ValueError(f"spec: {err}") from None
 
 
-def _heatmap(i, h, grid):
+def _heatmap(i, h, grid, floats=FLOAT_METRICS):
     if not isinstance(h, dict):
         raise ValueError(f"[[heatmap]] {i + 1}: expected a table")
     extra = sorted(set(h) - {"x", "y", "metric", "reduce", "at", "name", "mask", "best", "mark"})
@@ -340,8 +349,8 @@ def _heatmap(i, h, grid):
             raise ValueError(f"[[heatmap]] {i + 1}: {k} = {ax!r} is not a grid axis ({', '.join(grid) or 'none'})")
     if x == y:
         raise ValueError(f"[[heatmap]] {i + 1}: x and y must differ")
-    if metric not in FLOAT_METRICS:
-        raise ValueError(f"[[heatmap]] {i + 1}: unknown metric {metric!r}; known: {', '.join(FLOAT_METRICS)}")
+    if metric not in floats:
+        raise ValueError(f"[[heatmap]] {i + 1}: unknown metric {metric!r}; known: {', '.join(floats)}")
     reduce = h.get("reduce", "mean")
     if reduce not in REDUCE:
         raise ValueError(f"[[heatmap]] {i + 1}: reduce must be one of {', '.join(REDUCE)}, got {reduce!r}")
@@ -368,10 +377,10 @@ def _heatmap(i, h, grid):
     if best is not None and best not in BEST:
         raise ValueError(f"{where}: best must be \"min\" or \"max\" (the best cell the mask leaves), got {best!r}")
     return dict(x=x, y=y, metric=metric, reduce=reduce, at=at_idx, name=name,
-                mask=_mask(where, h.get("mask")), best=best, mark=_mark(where, h.get("mark"), x, y, grid))
+                mask=_mask(where, h.get("mask"), floats), best=best, mark=_mark(where, h.get("mark"), x, y, grid))
 
 
-def _mask(where, text):
+def _mask(where, text, floats=FLOAT_METRICS):
     """[[heatmap]] mask = "METRIC OP NUMBER" -> (metric, op, value), or None."""
     if text is None:
         return None
@@ -383,8 +392,8 @@ def _mask(where, text):
     if not m:
         raise ValueError(f"{where}: {hint}; got {text!r}")
     metric, op, value = m.group(1), m.group(2), float(m.group(3))
-    if metric not in FLOAT_METRICS:
-        raise ValueError(f"{where}: mask: unknown metric {metric!r}; known: {', '.join(FLOAT_METRICS)}")
+    if metric not in floats:
+        raise ValueError(f"{where}: mask: unknown metric {metric!r}; known: {', '.join(floats)}")
     if not math.isfinite(value):
         raise ValueError(f"{where}: mask: the number must be finite, got {m.group(3)}")
     return (metric, op, value)
@@ -420,7 +429,7 @@ def _mark(where, mark, x, y, grid):
 def _check_run_window(cfg: Config, fixed: dict, values: dict) -> None:
     """t_s >= T leaves no steady-state window (e_max = e_ss_rms = 0, a "perfect" run): every
     t_s that can occur (fixed, default, or the largest grid or sampled value) must be < T."""
-    base = default_params(cfg.constraint, **fixed)
+    base = default_params(cfg.constraint, system=cfg.system, **fixed)
     t_s = float(np.max(values["t_s"])) if "t_s" in values else base.t_s
     try:
         check_run(cfg, base._replace(t_s=t_s))
@@ -491,9 +500,9 @@ def _static_values(name, vals):
     return vals
 
 
-def _needs(fixed: dict, values: dict, trajectory) -> tuple:
+def _needs(fixed: dict, values: dict, trajectory, system=None) -> tuple:
     """(voltage_limit, sensor_noise): sim.with_hardware over every value a spec can take."""
-    base = default_params(trajectory, **fixed)
+    base = default_params(trajectory, system=system, **fixed)
 
     def all_of(name):
         return np.asarray(values[name], float) if name in values else np.array([float(getattr(base, name))])
@@ -534,10 +543,16 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     extra = sorted(set(sw) - set(SWEEP_KEYS))
     if extra:
         raise ValueError(f"[sweep]: unknown key {extra[0]!r}; known: {', '.join(SWEEP_KEYS)}")
-    cfg_kw = {k: sw[k] for k in ("trajectory", "controller", "gamma") if k in sw}
+    cfg_kw = {k: sw[k] for k in ("trajectory", "controller", "gamma", "system", "law") if k in sw}
     for k, v in cfg_kw.items():
         if not isinstance(v, str):
             raise ValueError(f"[sweep] {k} must be a string, got {v!r}")
+    hardware = dict(hardware or {})
+    flag_system = hardware.pop("system", None)  # --system: the spec's system, or the one it runs
+    if flag_system is not None:
+        if "system" in cfg_kw and cfg_kw["system"] != flag_system:
+            raise ValueError(f"--system {flag_system} conflicts with the spec's [sweep] system = {cfg_kw['system']!r}")
+        cfg_kw["system"] = flag_system
     for k in ("T", "dt", "max_state"):
         if k in sw:
             cfg_kw[k] = _num(sw[k], f"[sweep] {k}")
@@ -549,6 +564,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     hw = _hardware_settings(sw, hardware)
     cfg = Config(**cfg_kw, saturation=hw["saturation"], anti_windup=hw["anti_windup"])
     trajectory = cfg.constraint
+    names = cfg.system.params._fields
+    floats = float_metrics(cfg)
 
     fixed_t = data.get("fixed", {})
     grid_t = data.get("grid", {})
@@ -565,7 +582,7 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
         raise ValueError(f"spec: {float(n_total):.3g} rollouts is more than a sweep can hold (at most 2^40)")
     if budget is not None:
         budget(n_total, len(grid_t))
-    fixed = {_param_name(k, "fixed"): _num(v, f"[fixed] {k}") for k, v in fixed_t.items()}
+    fixed = {_param_name(k, "fixed", names): _num(v, f"[fixed] {k}") for k, v in fixed_t.items()}
     grid, log_axes = {}, []
     for k, v in grid_t.items():
         if k in STATIC_AXES:
@@ -574,7 +591,7 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
             if (hardware or {}).get(k) is not None:
                 raise ValueError(f"--{k.replace('_', '-')} conflicts with the spec's [grid] axis {k}")
         else:
-            _param_name(k, "grid")
+            _param_name(k, "grid", names)
         if k in fixed:
             raise ValueError(f"spec: parameter {k!r} is both fixed and gridded")
         grid[k], is_log = _grid_axis(k, v)
@@ -598,7 +615,7 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
         for k, v in rand_t.items():
             if k in ("n", "seed"):
                 continue
-            _param_name(k, "random")
+            _param_name(k, "random", names)
             if k == "noise_seed":
                 raise ValueError("[random] noise_seed: the seed is an integer; give it in [fixed] or as a [grid] axis")
             if k in fixed or k in grid:
@@ -612,8 +629,8 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
     params_grid = {k: v for k, v in grid.items() if k not in static}
     warnings = _warn_unused(cfg, fixed, params_grid, random)
     samples = sample_random(random) if random else {}
-    _check_values(trajectory, fixed, params_grid, samples)
-    limit, noise = _needs(fixed, dict(params_grid, **samples), trajectory)
+    _check_values(trajectory, fixed, params_grid, samples, cfg.system)
+    limit, noise = _needs(fixed, dict(params_grid, **samples), trajectory, cfg.system)
     configs = []
     for combo in itertools.product(*(grid[k] for k in static)):
         kw = {"control_period": hw["control_period"], "delay": hw["delay"]}
@@ -633,13 +650,17 @@ def parse_spec(data: dict, *, T: Optional[float] = None, dt: Optional[float] = N
         heat_t = [heat_t]
     if not isinstance(heat_t, list):
         raise ValueError("spec: [[heatmap]] must be an array of tables")
-    heatmaps = tuple(_heatmap(i, h, grid) for i, h in enumerate(heat_t))
+    heatmaps = tuple(_heatmap(i, h, grid, floats) for i, h in enumerate(heat_t))
     names = [h["name"] for h in heatmaps]
     if len(set(names)) != len(names):
         raise ValueError("spec: two heatmaps have the same name")
     resolved = {
         "sweep": {"trajectory": cfg.trajectory_name,
-                  "controller": cfg.controller, "gamma": cfg.gamma, "T": cfg.T, "dt": cfg.dt,
+                  "controller": cfg.controller, "gamma": cfg.gamma,
+                  # another system's or law's sweeps say so (the omni robot's keep their fingerprints)
+                  **({"system": cfg.system.name} if cfg.system.name != "omni" else {}),
+                  **({"law": cfg.law} if cfg.law != "eq29" else {}),
+                  "T": cfg.T, "dt": cfg.dt,
                   "max_state": cfg.max_state, "n_steps": cfg.n_steps,
                   **{k: v for k, v in hw.items() if k not in static},
                   "voltage_limit": limit, "sensor_noise": noise},
@@ -675,7 +696,7 @@ def values_at(spec: Spec, rows, samples: Optional[dict] = None) -> np.ndarray:
 
 def base_params(spec: Spec):
     """Params for the fields that are not swept: project defaults for the trajectory + [fixed]."""
-    return default_params(spec.cfg.constraint, **spec.fixed)
+    return default_params(spec.cfg.constraint, system=spec.cfg.system, **spec.fixed)
 
 
 def even_chunk(n: int, chunk: Optional[int], n_devices: int, default: int) -> int:
@@ -731,6 +752,8 @@ def output_names(arrays: dict) -> list:
     """The per-rollout output arrays of a results dict: metrics, objective, the flags (diverged,
     chattering), sensitivities."""
     names = [k for k in FLOAT_METRICS + FLAGS if k in arrays]
+    # another system's per-input and per-error metrics (U_R_rms, e_s_rms, ...) after the shared ones
+    names += [k for k in arrays if k not in names and re.fullmatch(r"[Ue]_\w+_rms", k)]
     return names + sorted(k for k in arrays if k.startswith("d_"))
 
 
@@ -794,6 +817,22 @@ def reduce_map(spec: Spec, arrays: dict, name: str, x: str, y: str, reduce: str 
 
 #: mathtext symbols of the grid parameters (axis labels): a name that is its symbol's spelling
 #: (k_a) shows the symbol alone, another (eps) the name and the symbol
+def unit_of(name, default=None):
+    """The unit of a parameter or metric (UNITS; another system's fields and per-input or
+    per-error metrics from its System), else ``default``."""
+    if name in UNITS:
+        return UNITS[name]
+    from . import system as S
+    for sys_ in S.SYSTEMS.values():
+        if name in sys_.info:
+            return sys_.info[name][0]
+        if name in tuple(f"U_{i}_rms" for i in sys_.inputs):
+            return sys_.input_unit
+    if re.fullmatch(r"e_\w+_rms", name):
+        return "m"
+    return default
+
+
 SYMBOLS = {"k_a": "$k_a$", "k_b": "$k_b$", "k_c": "$k_c$", "t_s": "$t_s$", "Kp": "$K_p$", "Ki": "$K_i$",
            "Kd": "$K_d$", "eps": r"$\varepsilon$", "lam": r"$\lambda$", "Omega": r"$\Omega$",
            "alpha0": r"$\tilde\alpha_0$", "U_max": r"$U_{\max}$", "control_period": "$T_c$",
@@ -803,7 +842,7 @@ SYMBOLS = {"k_a": "$k_a$", "k_b": "$k_b$", "k_c": "$k_c$", "t_s": "$t_s$", "Kp":
 
 def label_of(name: str) -> str:
     """Axis label: the name (its mathtext symbol, SYMBOLS) and its unit."""
-    u = UNITS.get(name)
+    u = unit_of(name)
     sym = SYMBOLS.get(name)
     if sym is None:
         shown = name
@@ -844,7 +883,7 @@ def best_cell(values, masked, how: str):
 def mask_text(h: dict) -> str:
     """The mask as a reader sees it: 'U_peak > 24 V' (the number in the metric's unit)."""
     metric, op, value = h["mask"]
-    unit = UNITS.get(metric, "-")
+    unit = unit_of(metric, "-")
     return f"{metric} {op} {value:g}" + ("" if unit == "-" else f" {unit}")
 
 
@@ -892,11 +931,11 @@ def heatmap_panels(spec: Spec, arrays: dict, h: dict, names: list, check: Option
         vals, ndiv, ntot = reduce_map(spec, arrays, name, h["x"], h["y"], h["reduce"], h["at"])
         if name.startswith("d_"):
             metric, _, param = name[2:].partition("_d_")
-            m_u, p_u = UNITS.get(metric, "-"), UNITS.get(param, "-")
+            m_u, p_u = unit_of(metric, "-"), unit_of(param, "-")
             label, unit = f"d {metric} / d {param} [{m_u} / {p_u}]", None
             title = f"d {metric} / d {param}"
         else:
-            label, unit = label_of(name), UNITS.get(name)
+            label, unit = label_of(name), unit_of(name)
             title = f"{name}: {METRIC_TEXT[name]}" if name in METRIC_TEXT else name
         how = h.get("best") if name == h["metric"] else None
         best = best_cell(vals, masked, how) if how else None

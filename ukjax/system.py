@@ -47,7 +47,10 @@ class System:
       prepare: q -> aux, what to_inputs and force share at one state (omni: sin and cos of the
         heading, computed once), or None.
       input_matrix: (p, q) -> nominal B (n, k) array, or None (fully actuated: the paper's law).
-      uncertain: the plant fields tune's robust plants sample (with the start offsets).
+      sampled: ((field, kind), ...) what tune's robust and held-out plants draw (tune.KINDS:
+        'mass' U(0, dm_max), 'rel' +-dT_half, 'pos' +-pos_half, 'vel' +-vel_half around the base).
+      mass: the field that bounds the mass variation (the distribution's dm_max < it).
+      distribution: PlantDistribution overrides for this system (tune.PlantDistribution).
       validate: (p) -> None, raises ValueError naming a bad plant field (floats).
     """
     name: str
@@ -69,7 +72,9 @@ class System:
     ideal_force: Callable
     prepare: Optional[Callable] = None
     input_matrix: Optional[Callable] = None
-    uncertain: tuple = ()
+    sampled: tuple = ()
+    mass: str = "m"
+    distribution: dict = dataclasses.field(default_factory=dict)
     validate: Optional[Callable] = None
 
     @property

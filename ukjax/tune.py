@@ -32,6 +32,7 @@ what ``ukjax tune`` runs; ukjax.app.tune writes its outputs.
 from __future__ import annotations
 
 import dataclasses
+import collections.abc
 import functools
 import math
 import time
@@ -43,13 +44,32 @@ import numpy as np
 import optax
 
 from .objective import Weights, needed, objective
-from .params import ARC_GAINS, PARAM_NAMES, PID_GAINS, Params
-from . import xla
+from .params import PARAM_NAMES, Params
+from . import control, xla
 from .sim import Config, check_run, rollout, simulate, with_hardware
 
-#: Gains each controller may tune, and the default selection (all but alpha0).
-TUNABLE = {"arc": ARC_GAINS, "pid": PID_GAINS}
-DEFAULT_TUNED = {"arc": tuple(g for g in ARC_GAINS if g != "alpha0"), "pid": PID_GAINS}
+
+class _RegistryView(collections.abc.Mapping):
+    """controller name -> one field of its ControllerSpec, read from the registry when asked
+    (control.CONTROLLERS), so a controller registered later is tunable too."""
+
+    def __init__(self, field: str):
+        self._field = field
+
+    def __getitem__(self, name):
+        return getattr(control.CONTROLLERS[name], self._field)
+
+    def __iter__(self):
+        return iter(control.CONTROLLERS)
+
+    def __len__(self):
+        return len(control.CONTROLLERS)
+
+
+#: Gains each controller may tune, and the default selection (the registry's: ARC all but alpha0
+#: and k_e, the PID's three).
+TUNABLE = _RegistryView("tunable")
+DEFAULT_TUNED = _RegistryView("default_tuned")
 FLAVOURS = ("mean", "cvar", "max")
 CVAR_FRACTION = 0.2     # cvar: mean of the worst 20% of the batch (of the plants kept)
 #: reverse mode checkpoints every RK4 step (integrate.solve): its backward pass keeps the loop's
@@ -74,8 +94,30 @@ RECORD_EVERY = 10       # as `ukjax simulate` (its --record-every default), for 
 GRAD_MODES = ("reverse", "forward")
 DT_CHECK_TOL = 0.01     # dt_check: a relative change of J above this when dt is halved is suspect
 
-#: Parameters a robust batch samples per plant (see PlantDistribution).
+#: Parameters a robust batch samples per plant for the omni robot (see PlantDistribution); another
+#: system's are its System.sampled fields (``sampled_fields``), with noise_seed last.
 SAMPLED = ("dm", "dT1", "dT2", "x0", "y0", "vx0", "vy0", "noise_seed")
+#: what each kind of sampled field draws: (lo, hi) of the uniform draw from a PlantDistribution;
+#: 'mass' is absolute (dm ~ U(0, dm_max)), the others are offsets from the base value
+KINDS = {"mass": lambda d: (0.0, d.dm_max), "rel": lambda d: (-d.dT_half, d.dT_half),
+         "pos": lambda d: (-d.pos_half, d.pos_half), "vel": lambda d: (-d.vel_half, d.vel_half)}
+
+
+def _system(p_or_type):
+    from .params import system_of
+    ptype = p_or_type if isinstance(p_or_type, type) else type(p_or_type)
+    return system_of(ptype())
+
+
+def sampled_fields(p_or_type=Params) -> tuple:
+    """The fields a robust batch samples for a parameter type's system, noise_seed last (the omni
+    robot: SAMPLED)."""
+    return tuple(f for f, _ in _system(p_or_type).sampled) + ("noise_seed",)
+
+
+def default_distribution(base) -> "PlantDistribution":
+    """PlantDistribution with base's system's overrides (System.distribution)."""
+    return PlantDistribution(**_system(base).distribution)
 
 
 class SettingError(ValueError):
@@ -102,36 +144,38 @@ class PlantDistribution(NamedTuple):
     vel_half: float = 0.05  # vx0, vy0 ~ base + U(-vel_half, vel_half) [m/s]
 
 
-def sample_plants(key, base: Params, n: int, dist: PlantDistribution = PlantDistribution(),
+def sample_plants(key, base: Params, n: int, dist: Optional[PlantDistribution] = None,
                   fold: Optional[int] = None) -> Params:
     """n plants around ``base``: Params whose SAMPLED fields are (n,) arrays, the rest base's floats.
     fold: draw with ``jax.random.fold_in(key, fold)`` instead of key (the same plants)."""
     if n < 1:
         raise ValueError(f"the number of plants must be >= 1, got {n}")
+    dist = default_distribution(base) if dist is None else dist
     check_distribution(base, dist)
-    centre = {f: getattr(base, f) for f in SAMPLED[1:-1]}
-    return base._replace(**_draw_plants(key, fold, centre, n, dist))
+    kinds = _system(base).sampled
+    centre = {f: getattr(base, f) for f, k in kinds if k != "mass"}
+    return base._replace(**_draw_plants(key, fold, centre, n, dist, kinds))
 
 
-@functools.partial(xla.jit, static_argnums=(1, 3, 4))
-def _draw_plants(key, fold: Optional[int], centre: dict, n: int, dist: PlantDistribution) -> dict:
+@functools.partial(xla.jit, static_argnums=(1, 3, 4, 5))
+def _draw_plants(key, fold: Optional[int], centre: dict, n: int, dist: PlantDistribution,
+                 kinds: tuple = tuple(zip(SAMPLED[:-1], ("mass", "rel", "rel", "pos", "pos", "vel", "vel")))) -> dict:
     """The draws of sample_plants as one small program (eagerly, its dozen random ops compile one
     by one: about 1 s of a first `tune`). The seven uniform draws are one vmapped draw over their
     keys, so XLA compiles one threefry for them; the bits are those of seven separate calls."""
     if fold is not None:
         key = jax.random.fold_in(key, fold)
-    keys = jax.random.split(key, len(SAMPLED) - 1)  # noise_seed draws from its own key, below
+    keys = jax.random.split(key, len(kinds))  # noise_seed draws from its own key, below
     dtype = jnp.result_type(float)
-    h = dist
-    lo = jnp.asarray([0.0] + [-h.dT_half] * 2 + [-h.pos_half] * 2 + [-h.vel_half] * 2, dtype)
-    hi = jnp.asarray([h.dm_max] + [h.dT_half] * 2 + [h.pos_half] * 2 + [h.vel_half] * 2, dtype)
+    lo = jnp.asarray([KINDS[k](dist)[0] for _, k in kinds], dtype)
+    hi = jnp.asarray([KINDS[k](dist)[1] for _, k in kinds], dtype)
     u = jax.vmap(lambda k, a, b: jax.random.uniform(k, (n,), dtype, a, b))(keys, lo, hi)
-    vals = {"dm": u[0]}  # dm ~ U(0, dm_max); the others are base + U(-half, half)
-    for i, f in enumerate(SAMPLED[1:-1], start=1):
-        vals[f] = centre[f] + u[i]
+    vals = {}  # dm ~ U(0, dm_max); the others are base + U(-half, half)
+    for i, (f, k) in enumerate(kinds):
+        vals[f] = u[i] if k == "mass" else centre[f] + u[i]
     # each plant its own measurement noise, seeded by the key (so by --seed): an integer below
     # 2^24, exact in float32 too; used only when noise is on
-    vals["noise_seed"] = jax.random.randint(jax.random.fold_in(key, 7), (n,), 0, 2 ** 24).astype(dtype)
+    vals["noise_seed"] = jax.random.randint(jax.random.fold_in(key, len(kinds)), (n,), 0, 2 ** 24).astype(dtype)
     return vals
 
 
@@ -144,10 +188,10 @@ def with_noise_seeds(key, base: Params, n_seeds: int, plants: Optional[Params] =
     dtype = jnp.result_type(float)
     seeds = jax.random.randint(key, (n_seeds,), 0, 2 ** 24).astype(dtype)
     if plants is None:
-        rows = {f: jnp.full((n_seeds,), getattr(base, f), dtype) for f in SAMPLED}
+        rows = {f: jnp.full((n_seeds,), getattr(base, f), dtype) for f in sampled_fields(base)}
     else:
-        rows = {f: jnp.repeat(jnp.asarray(getattr(plants, f), dtype), n_seeds) for f in SAMPLED}
-        seeds = jnp.tile(seeds, int(plants.dm.shape[0]))
+        rows = {f: jnp.repeat(jnp.asarray(getattr(plants, f), dtype), n_seeds) for f in sampled_fields(base)}
+        seeds = jnp.tile(seeds, int(plants.noise_seed.shape[0]))
     rows["noise_seed"] = seeds
     return (base if plants is None else plants)._replace(**rows)
 
@@ -166,18 +210,22 @@ def check_noise_seeds(noise_seeds: Optional[int], base: Params) -> None:
 
 def check_distribution(base: Params, dist: PlantDistribution) -> None:
     """Raise ValueError when ``dist`` around ``base`` allows a non-positive mass or motor constant."""
-    if not (dist.dm_max < base.m and base.dT1 - dist.dT_half > -1 and base.dT2 - dist.dT_half > -1):
+    sys_ = _system(base)
+    rel = [f for f, k in sys_.sampled if k == "rel"]
+    if not (dist.dm_max < getattr(base, sys_.mass) and all(getattr(base, f) - dist.dT_half > -1 for f in rel)):
         raise ValueError("the plant distribution allows a non-positive mass or motor constant")
 
 
-def plant_axes() -> Params:
-    """vmap in_axes for a batch from ``sample_plants``: 0 on SAMPLED fields, None elsewhere."""
-    return Params(*(0 if f in SAMPLED else None for f in PARAM_NAMES))
+def plant_axes(ptype: type = Params) -> Params:
+    """vmap in_axes for a batch from ``sample_plants``: 0 on SAMPLED fields, None elsewhere
+    (ptype: the system's parameter type)."""
+    sampled = sampled_fields(ptype)
+    return ptype(*(0 if f in sampled else None for f in ptype._fields))
 
 
 def _as_arrays(p: Params) -> Params:
     dtype = jnp.result_type(float)
-    return Params(*(jnp.asarray(v, dtype) for v in p))
+    return type(p)(*(jnp.asarray(v, dtype) for v in p))
 
 
 def _batch_mesh(n: int):
@@ -218,12 +266,13 @@ def _gather(x) -> np.ndarray:
 def _shard_batch(plants: Params) -> Params:
     """Spread a plant batch over all devices (of every process) when it divides evenly (else
     leave it on one device of each process, every process running the whole batch)."""
-    mesh = _batch_mesh(plants.dm.shape[0])
+    mesh = _batch_mesh(plants.noise_seed.shape[0])
     if mesh is None:
         return plants
     from jax.sharding import NamedSharding, PartitionSpec
     row, rep = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
-    return Params(*(_put(v, row if f in SAMPLED else rep) for f, v in zip(PARAM_NAMES, plants)))
+    sampled = sampled_fields(plants)
+    return type(plants)(*(_put(v, row if f in sampled else rep) for f, v in zip(plants._fields, plants)))
 
 
 def _replicated_step(step_fn: Callable, mesh) -> Callable:
@@ -305,13 +354,13 @@ def objective_fn(cfg: Config, names: Sequence[str], batched: bool, flavour: str 
         # sums the per-plant cotangents once, after the scan. With one shared theta the backward
         # scan reduces theta's cotangent over the batch at every step, an all-reduce per step
         # across devices (18x slower on 2 devices, measured by the bench's grad_pp).
-        n = plants.dm.shape[0]
+        n = plants.noise_seed.shape[0]
         tb = jnp.broadcast_to(theta, (n, theta.shape[0]))
         mesh = _batch_mesh(n)
         if mesh is not None:
             from jax.sharding import NamedSharding, PartitionSpec
             tb = jax.lax.with_sharding_constraint(tb, NamedSharding(mesh, PartitionSpec("batch", None)))
-        J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes()))(tb, plants)
+        J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes(type(plants))))(tb, plants)
         return reduce_batch(J, flavour, keep), jnp.sum((~keep).astype(jnp.int32))
 
     return loss
@@ -324,7 +373,7 @@ def _rollout_objective(cfg: Config, weights: Optional[Weights] = None, full_metr
     w = Weights() if weights is None else weights
     # the loss reads J alone: its rollouts keep only the metrics J reads (the loss's forward pass
     # 8-24% faster; benchmarks/JOURNAL.md)
-    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated))
+    cfg = dataclasses.replace(cfg, metrics=None if full_metrics else needed(w, hardware=cfg.actuated, inputs=cfg.system.inputs))
 
     def one(p):
         m, _ = rollout(cfg, p, remat_every=remat_every)
@@ -567,7 +616,7 @@ def train_setup(cfg: Config, base: Params, names: Sequence[str], lr: float = 0.0
     check_run(cfg, base)
     theta0 = [float(getattr(base, n)) for n in names]
     batched = plants is not None
-    n = int(plants.dm.shape[0]) if batched else 1
+    n = int(plants.noise_seed.shape[0]) if batched else 1
     cfg = with_hardware(cfg, base)
     loss = objective_fn(cfg, names, batched, flavour, weights, remat_every=remat_for(cfg, mode, n, remat_every))
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
@@ -610,7 +659,8 @@ def _metrics_and_objective(cfg: Config, p: Params) -> dict:
 
 def _eval_fn(cfg: Config):
     if cfg not in _EVAL_CACHE:
-        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg), in_axes=(plant_axes(),)))
+        _EVAL_CACHE[cfg] = xla.jit(jax.vmap(functools.partial(_metrics_and_objective, cfg),
+                                            in_axes=(plant_axes(cfg.system.params),)))
     return _EVAL_CACHE[cfg]
 
 
@@ -697,7 +747,7 @@ def population_objective(cfg: Config, names: Sequence[str], batched: bool, flavo
 
     def f(thetas, plants):
         N = thetas.shape[0]
-        B = int(plants.dm.shape[0]) if batched else 1
+        B = int(plants.noise_seed.shape[0]) if batched else 1
         tb = jnp.repeat(thetas, B, axis=0) if B > 1 else thetas  # row i B + j: candidate i, plant j
         mesh = _batch_mesh(N * B)
         row = None
@@ -706,11 +756,13 @@ def population_objective(cfg: Config, names: Sequence[str], batched: bool, flavo
             row = NamedSharding(mesh, PartitionSpec("batch"))
             tb = jax.lax.with_sharding_constraint(tb, NamedSharding(mesh, PartitionSpec("batch", None)))
         if batched:
-            pb = Params(*(jnp.tile(v, N) if fld in SAMPLED else v for fld, v in zip(PARAM_NAMES, plants)))
+            ptype = type(plants)
+            sampled = sampled_fields(ptype)
+            pb = ptype(*(jnp.tile(v, N) if fld in sampled else v for fld, v in zip(ptype._fields, plants)))
             if row is not None:
-                pb = Params(*(jax.lax.with_sharding_constraint(v, row) if fld in SAMPLED else v
-                              for fld, v in zip(PARAM_NAMES, pb)))
-            J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes()))(tb, pb)
+                pb = ptype(*(jax.lax.with_sharding_constraint(v, row) if fld in sampled else v
+                             for fld, v in zip(ptype._fields, pb)))
+            J, keep = jax.vmap(lambda th, p: one(with_gains(p, names, th)), in_axes=(0, plant_axes(ptype)))(tb, pb)
         else:
             J, keep = jax.vmap(lambda th: one(with_gains(plants, names, th)))(tb)
         J, keep = J.reshape(N, B), keep.reshape(N, B)
@@ -831,7 +883,7 @@ def _cma_program(cfg: Config, names: tuple, batched: bool, flavour: str, weights
         k_ask, k_tell = jax.random.split(key)
         # CMA-ES itself runs whole on every device, as on one (no sums split over devices: the
         # same bits); only the rollouts are spread over them (population_objective)
-        mesh = _batch_mesh(population * (int(data.dm.shape[0]) if batched else 1))
+        mesh = _batch_mesh(population * (int(data.noise_seed.shape[0]) if batched else 1))
         whole = lambda x: x  # noqa: E731
         if mesh is not None:
             from jax.sharding import NamedSharding, PartitionSpec
@@ -868,7 +920,7 @@ def cmaes(cfg: Config, base: Params, names: Sequence[str], generations: int, pop
     check_run(cfg, base)
     cfg = with_hardware(cfg, base)
     batched = plants is not None
-    n_pl = int(plants.dm.shape[0]) if batched else 1
+    n_pl = int(plants.noise_seed.shape[0]) if batched else 1
     data = _shard_batch(_as_arrays(plants)) if batched else _as_arrays(base)
     theta0, u0, _ = start_state([float(getattr(base, n)) for n in names], 0.05)
     if start is None:
@@ -998,7 +1050,7 @@ class TuneReport(NamedTuple):
 
 def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] = None, steps: int = 100,
                       lr: float = 0.05, n_plants: Optional[int] = None, flavour: str = "mean",
-                      mode: str = "auto", seed: int = 0, dist: PlantDistribution = PlantDistribution(),
+                      mode: str = "auto", seed: int = 0, dist: Optional[PlantDistribution] = None,
                       progress: Optional[Callable[[int, float], None]] = None, method: str = "auto",
                       population: Optional[int] = None, box: float = BOX,
                       noise_seeds: Optional[int] = None) -> TuneReport:
@@ -1009,7 +1061,8 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
         DEFAULT_TUNED of the controller); steps, lr: see tune; n_plants: None (tune on the
         nominal plant) or the size of the robust training batch; flavour: its reduction;
       mode: 'auto' (see grad_mode), 'reverse' or 'forward'; seed: PRNG seed of the plants (and
-        of the gradient check's directions and CMA-ES); dist: the plant distribution; progress:
+        of the gradient check's directions and CMA-ES); dist: the plant distribution (None: the
+        system's, default_distribution); progress:
         optional callback(step, loss).
       method: 'gradient', 'cmaes' or 'auto' (the gradient where gradient_check finds it
         informative, else CMA-ES; the check runs whatever the method); population: CMA-ES
@@ -1029,6 +1082,7 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     check_run(cfg, base)
     cfg = with_hardware(cfg, base)
     check_start(base, names)
+    dist = default_distribution(base) if dist is None else dist
     check_distribution(base, dist)
     check_noise_seeds(noise_seeds, base)
     mode = grad_mode(mode, n_plants)

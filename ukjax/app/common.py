@@ -120,6 +120,25 @@ def resolve_hardware(gains=None, **flags) -> dict:
     return out
 
 
+def resolve_system(system, trajectory, gains=None) -> tuple:
+    """(system name, trajectory name): --system if given, else the gains file's "system", else
+    omni; --trajectory if given, else the gains file's for that system, else the system's first.
+    A gains file of another system than --system is an error."""
+    data = _read_json(gains) if gains else {}
+    from_file = data.get("system") if isinstance(data, dict) else None
+    if from_file is not None and not isinstance(from_file, str):
+        raise ValueError(f"gains file {gains!r}: 'system' must be a string, got {type(from_file).__name__}")
+    if from_file is not None and from_file not in S.names():
+        raise ValueError(f"gains file {gains!r}: unknown system {from_file!r}; known: {', '.join(S.names())}")
+    if system is not None and from_file is not None and system != from_file:
+        raise ValueError(f"gains file {gains!r} is for system {from_file!r}, but --system is {system!r}")
+    name = system or from_file or "omni"
+    if trajectory is None:
+        t_file = data.get("trajectory") if isinstance(data, dict) and from_file else None
+        trajectory = t_file if isinstance(t_file, str) else S.get(name).default_trajectory
+    return name, trajectory
+
+
 def resolve_controller(controller, gains_controller, gains_path=None) -> str:
     """--controller if given, else the gains file's controller, else arc; a conflict is an error."""
     if controller is not None and gains_controller is not None and controller != gains_controller:
@@ -129,7 +148,7 @@ def resolve_controller(controller, gains_controller, gains_path=None) -> str:
 
 
 def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused: bool = True,
-                warnings: list | None = None, system=None):
+                warnings: list | None = None, system=None, law: str | None = None):
     """Resolve a command's parameters. Returns (controller, Params).
 
     Args:
@@ -140,6 +159,7 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
       warnings: a list that receives the warnings instead of printing them, for a command that
         checks more before it may warn (bad input: one error line, no warning before it).
       system: the system's name (None: the omni robot); the parameters are of its type.
+      law: ARC's adaptive law, to warn about the gains of another law set but ignored.
     """
     def warn(msg):
         warnings.append(msg) if warnings is not None else messages.warn(cmd, msg)
@@ -158,6 +178,9 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
         warn(f"--set {name} given more than once; the last value ({overrides[name]:g}) is used")
     if warn_unused:
         unused = P.unused_params(ctrl, overrides)
+        if law is not None and ctrl == "arc":
+            from .. import control
+            unused += tuple(n for n in P.LAW_GAINS if n in overrides and n not in control.LAW_GAINS.get(law, ()))
         if unused:
             warn(f"{', '.join(unused)} {'is' if len(unused) == 1 else 'are'} not used by "
                                f"the {ctrl} controller (set, but ignored)")

@@ -500,7 +500,8 @@ def tune_comparison_figure(rows, title=""):
     colors = [color(lb) for lb in labels]
     for ax, (k, lab, logy) in zip(axes, keys):
         if k == "U_rms":
-            v = [np.sqrt(np.mean([m[f"U_{w}_rms"] ** 2 for w in "ABC"])) for _, m in rows]
+            v = [np.sqrt(np.mean([m[w] ** 2 for w in m if w.startswith("U_") and w.endswith("_rms") and w != "U_rms"]))
+                 for _, m in rows]
         else:
             v = [m[k] for _, m in rows]
         ax.bar(x, v, color=colors)
@@ -566,9 +567,10 @@ def compare_figure(runs, title=""):
         ap.plot(rec["q"][0, 0], rec["q"][0, 1], "o", color=c, ms=4)
         en = np.linalg.norm(rec["e"], axis=1)
         ae.semilogy(rec["t"], np.maximum(en, 1e-12), color=c, lw=1.2, label=label)
-        for i, ls in enumerate(("-", "--", ":")):
-            au.plot(rec["t"], rec["U"][:, i], color=c, ls=ls, lw=1.0,
-                    label=f"{label}: $U_{'ABC'[i]}$")
+        k = np.shape(rec["U"])[1]  # the omni robot's wheels A, B, C; another system's inputs 1..k
+        for i in range(k):
+            au.plot(rec["t"], rec["U"][:, i], color=c, ls=("-", "--", ":", "-.")[i % 4], lw=1.0,
+                    label=f"{label}: $U_{'ABC'[i] if k == 3 else i + 1}$")
         a = rec.get("alpha")
         if a is not None and np.size(a):
             a = np.asarray(a).reshape(len(rec["t"]), -1)
@@ -580,6 +582,8 @@ def compare_figure(runs, title=""):
         if any(xd.shape == d.shape and np.allclose(xd, d) for d in ideal_drawn):
             continue
         ideal_drawn.append(xd)
+        if xd.shape[1] < 2:  # a tracked output of one component (the carts): no path in the plane
+            continue
         ap.plot(xd[:, 0], xd[:, 1], color="k", ls="--", lw=1.0, zorder=5,
                 label="ideal" if len(ideal_drawn) == 1 else None)
     ap.set_xlabel("X [m]")

@@ -146,7 +146,7 @@ def _record_every(record_every, n_steps: int, steps_per_sample: int = 0) -> int:
 
 def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
                      dt=None, x32=False, gamma="eq51", record_every=None, control_period=None,
-                     delay=None, saturation=None, anti_windup=None, overwrite=False, system="omni",
+                     delay=None, saturation=None, anti_windup=None, overwrite=False, system=None,
                      law="eq29"):
     """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
 
@@ -162,13 +162,14 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
     Outputs appear together: they are written into a staging folder inside out and moved into
     place once all are written (files.OutputFolder.commit).
     """
+    system, trajectory = common.resolve_system(system, trajectory, gains)
     # Config first (as before): bad names and numbers of the run are reported before the gains
     cfg = Config(trajectory=trajectory, controller=controller or common.DEFAULT_CONTROLLER, gamma=gamma,
                  T=T, dt=dt, system=system, law=law)
     cfg = dataclasses.replace(cfg, record_every=_record_every(record_every, cfg.n_steps))
     warnings = []  # printed once every check has passed
     ctrl, p = common.resolve_run("simulate", trajectory, controller, gains, set, warnings=warnings,
-                                 system=system)
+                                 system=system, law=law)
     hw = common.resolve_hardware(gains, control_period=control_period, delay=delay,
                                  saturation=saturation, anti_windup=anti_windup)
     cfg = dataclasses.replace(cfg, controller=ctrl, **hw)

@@ -670,13 +670,14 @@ def _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32=False, la
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
         no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None,
         overwrite=False, distributed=False, coordinator=None, num_processes=None, process_id=None,
-        init_timeout=None):
+        init_timeout=None, system=None):
     """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]
     [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]
     [--distributed [--coordinator HOST:PORT --num-processes N --process-id I] [--init-timeout S]]``.
 
     x32 is applied by cli.py before JAX starts (accepted here so that every flag can be passed).
-    The hardware flags override the spec's [sweep] keys of the same names (None: not given).
+    The hardware flags override the spec's [sweep] keys of the same names (None: not given);
+    system (--system) names the spec's system (a spec's own [sweep] system must agree).
     overwrite: replace another run's outputs in out (only the files ukjax writes).
     distributed: one of several processes running this same command (app/distributed.py);
     devices then counts the devices of each process.
@@ -687,7 +688,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     from . import distributed as dist
 
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
-                "anti_windup": anti_windup}
+                "anti_windup": anti_windup, "system": system}
     dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
     launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
 

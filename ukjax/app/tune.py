@@ -18,7 +18,7 @@ from ..objective import Weights, describe
 from ..params import Params, default_params
 from ..sim import Config, check_run
 from . import common, compare, files, messages
-from .common import resolve_hardware, resolve_run
+from .common import resolve_hardware, resolve_run, resolve_system
 from .report import hardware_dict
 
 CMD = "tune"
@@ -46,10 +46,11 @@ def gains_file(cfg: Config, p: Params, names: Sequence[str]) -> dict:
     --set or --gains) are included so simulate runs the same plant.
     """
     traj = cfg.trajectory_name
-    ref = default_params(traj)
+    ref = default_params(traj, system=cfg.system)
     keep = {f: float(v) for f, v in p._asdict().items()
             if f in core.TUNABLE[cfg.controller] or float(v) != float(getattr(ref, f))}
-    return {"controller": cfg.controller, "trajectory": traj, "params": keep,
+    extra = {} if cfg.system.name == "omni" else {"system": cfg.system.name}
+    return {"controller": cfg.controller, "trajectory": traj, **extra, "params": keep,
             "tuned": list(names), "T": cfg.n_steps * cfg.step, "dt": cfg.step, "hardware": hardware_dict(cfg)}
 
 
@@ -100,7 +101,10 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
     """run.json: the settings and how the run went."""
     res = rep.result
     theta0 = [float(getattr(rep.base, n)) for n in rep.names]
-    run = {"trajectory": cfg.trajectory_name, "controller": cfg.controller, "tuned": list(rep.names),
+    extra = {} if cfg.system.name == "omni" else {"system": cfg.system.name}
+    if cfg.law != "eq29":
+        extra["law"] = cfg.law
+    run = {"trajectory": cfg.trajectory_name, "controller": cfg.controller, **extra, "tuned": list(rep.names),
            "T": cfg.n_steps * cfg.step, "dt": cfg.step, "dtype": "float32" if x32 else "float64",
            "steps": steps, "steps_run": int(res.history.step[-1]), "lr": lr,
            "robust": rep.n_plants, "worst": worst if rep.n_plants else None, "seed": seed,
@@ -114,7 +118,7 @@ def run_dict(rep: core.TuneReport, cfg: Config, x32: bool, steps: int, lr: float
                          f"(|J_start| + 1) |z - clip(z)|^2), initial std {core.CMA_SIGMA:.4g} log(box)"),
            "remat_every": core.remat_for(cfg, rep.mode, _training_rollouts(rep)),  # as tune ran it
            "noise_seeds": rep.noise_seeds,
-           "plant_distribution": rep.dist._asdict(), "sampled": list(core.SAMPLED),
+           "plant_distribution": rep.dist._asdict(), "sampled": list(core.sampled_fields(rep.base)),
            "held_out": core.N_HELD_OUT, "cvar_fraction": core.CVAR_FRACTION,
            "start": {n: v for n, v in zip(rep.names, theta0)},
            "seconds": float(res.history.time_s[-1]), "hardware": hardware_dict(cfg)}
@@ -153,12 +157,13 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         method="auto", population=None, box=None, noise_seeds=None,
         control_period=None, delay=None, saturation=None, anti_windup=None, overwrite=False,
         no_progress=False, devices=None, distributed=False, coordinator=None, num_processes=None,
-        process_id=None, init_timeout=None):
+        process_id=None, init_timeout=None, system=None, law="eq29"):
     """``ukjax tune``: check everything, tune, write the outputs into ``out``.
 
     The arguments are the parsed flags (controller None: the gains file's, else arc; dt None:
     the trajectory's default; the hardware settings None: the gains file's, else the defaults,
-    common.resolve_hardware). gains.json records the hardware it was tuned under.
+    common.resolve_hardware; system, law: the registered system and ARC's adaptive law).
+    gains.json records the hardware it was tuned under.
 
     Returns None, or 1 when tuning stopped before any usable step (nothing was tuned).
     Raises ValueError/OSError (one line) for bad input, before anything is written.
@@ -183,7 +188,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
             box = core.BOX if box is None else box
             job = _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad,
                           seed, control_period, delay, saturation, anti_windup, devices, distributed, writer,
-                          method, population, box, noise_seeds)
+                          method, population, box, noise_seeds, system, law)
             if writer:
                 folder = stack.enter_context(files.locked_output(out, CMD, job["fp"], overwrite=overwrite))
         except (ValueError, OSError) as e:
@@ -239,7 +244,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
 def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad, seed,
             control_period, delay, saturation, anti_windup, devices, distributed, writer,
-            method="auto", population=None, box=core.BOX, noise_seeds=None) -> dict:
+            method="auto", population=None, box=core.BOX, noise_seeds=None, system="omni", law="eq29") -> dict:
     """Every check of the flags before anything is written (ValueError / OSError, one line); the
     folder's checks and the memory budget on the writing process only."""
     import jax
@@ -250,7 +255,8 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     except core.SettingError as err:
         raise _flagged(err) from None
     warnings = []  # printed once every check has passed
-    ctrl, base = resolve_run(CMD, trajectory, controller, gains, set, warnings=warnings)
+    system, trajectory = resolve_system(system, trajectory, gains)
+    ctrl, base = resolve_run(CMD, trajectory, controller, gains, set, warnings=warnings, system=system, law=law)
     try:
         names = core.tuned_names(parse_params(params), ctrl)
         core.check_noise_seeds(noise_seeds, base)
@@ -258,7 +264,8 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
         raise _flagged(err) from None
     hw = resolve_hardware(gains, control_period=control_period, delay=delay, saturation=saturation,
                           anti_windup=anti_windup)
-    cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, **hw)  # reverse mode: core.remat_steps
+    cfg = Config(trajectory=trajectory, controller=ctrl, T=T, dt=dt, system=system, law=law,
+                 **hw)  # reverse mode: core.remat_steps
     check_run(cfg, base)
     core.check_start(base, names)
     local = jax.local_devices()
@@ -331,7 +338,8 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
           f"held-out {b['held_out']['objective']:.5g} -> {a['held_out']['objective']:.5g} "
           f"({rep.method}: best {'generation' if rep.method == 'cmaes' else 'step'} {res.best_step} of "
           f"{run_info['steps_run']}"
-          + (f"; peak wheel voltage {peak:.4g} V" if peak is not None else "")
+          + ((f"; peak wheel voltage {peak:.4g} V" if cfg.system.input_unit == "V"
+              else f"; peak input {peak:.4g} {cfg.system.input_unit}") if peak is not None else "")
           + ("; no step improved on the start: gains.json holds the starting gains"
              if res.best_step == 0 and len(res.history.step) > 1 else "")
           + f"); wrote {os.path.join(out, 'gains.json')}")

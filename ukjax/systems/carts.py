@@ -111,5 +111,6 @@ CARTS = register(System(
     params=CartsParams, info=INFO, start=(("x10", "x20"), ("v10", "v20")),
     trajectories=("carts",), default_dt={"carts": 1e-3}, initial_state={"carts": dict(START)},
     nominal=nominal, acceleration=acceleration, to_inputs=to_inputs, force=force,
-    ideal_force=ideal_force, input_matrix=input_matrix, uncertain=("dm", "dk"), validate=validate,
+    ideal_force=ideal_force, input_matrix=input_matrix, sampled=(("dm", "mass"), ("dk", "rel"), ("x10", "pos"), ("x20", "pos"), ("v10", "vel"), ("v20", "vel")),
+    mass="m1", distribution={"dm_max": 0.2, "pos_half": 0.01, "vel_half": 0.01}, validate=validate,
 ))

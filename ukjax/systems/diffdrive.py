@@ -121,6 +121,6 @@ DIFFDRIVE = register(System(
     start=(("x0", "y0", "theta0"), ("vx0", "vy0", "omega0")),
     trajectories=("unicycle",), default_dt={"unicycle": DT}, initial_state={"unicycle": dict(START)},
     nominal=nominal, acceleration=acceleration, to_inputs=to_inputs, force=force,
-    ideal_force=ideal_force, input_matrix=input_matrix, uncertain=("dm", "dT1", "dT2"),
+    ideal_force=ideal_force, input_matrix=input_matrix, sampled=(("dm", "mass"), ("dT1", "rel"), ("dT2", "rel"), ("x0", "pos"), ("y0", "pos")),
     validate=validate,
 ))

@@ -55,5 +55,6 @@ OMNI = register(System(
     default_dt=dict(P.DEFAULT_DT), initial_state=P.INITIAL_STATE,
     nominal=nominal, acceleration=acceleration, to_inputs=to_inputs, force=force,
     ideal_force=ideal_force, prepare=prepare, input_matrix=None,
-    uncertain=("dm", "dT1", "dT2"),
+    sampled=(("dm", "mass"), ("dT1", "rel"), ("dT2", "rel"), ("x0", "pos"), ("y0", "pos"),
+             ("vx0", "vel"), ("vy0", "vel")),
 ))
