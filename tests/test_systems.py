@@ -126,3 +126,63 @@ def test_registering_a_controller_works_through_simulate():
         assert a["e_rms"] == pytest.approx(b["e_rms"], rel=1e-12)
     finally:
         control.CONTROLLERS.pop("p_only")
+
+
+# --- a user's system, defined here in Python only (no edit to ukjax) ---
+
+def _oscillator():
+    """A mass on a spring and damper, one force: m x_dd = F - k x - c x_dot (fully actuated)."""
+    from ukjax.paramtypes import make_params
+    OscParams = make_params("OscParams", {"m": 2.0, "kspring": 5.0, "c": 0.3}, {"x0": 0.1, "v0": 0.0})
+
+    def nominal(p, q, qd):
+        return (p.m,), (p.kspring * q[0] + p.c * qd[0],)
+
+    def acceleration(p, t, q, qd, F):
+        return ((F[0] - p.kspring * q[0] - p.c * qd[0]) / p.m,)
+
+    con = traj.Constraint(
+        "osc_sine", lambda q, t, p: jnp.eye(1, dtype=q.dtype),
+        lambda q, t, p: jnp.stack([0.2 * jnp.cos(t) - p.lam * (q[0] - 0.2 * jnp.sin(t))]),
+        lambda t: jnp.stack([0.2 * jnp.sin(t)]), output=lambda q: (q[0],))
+    traj.register(con)
+    return system.register(system.System(
+        name="osc", description="a mass on a spring", coords=("x",), inputs=("F",), input_unit="N",
+        errors=("x",), params=OscParams, info={}, start=(("x0",), ("v0",)), trajectories=("osc_sine",),
+        default_dt={}, initial_state={"osc_sine": {"x0": 0.1, "v0": 0.0}}, nominal=nominal,
+        acceleration=acceleration, to_inputs=lambda p, q, tau, aux=None: (tau[0],),
+        force=lambda p, q, u, aux=None: (u[0],), ideal_force=lambda p, q, tau: (tau[0],)))
+
+
+def _closed_form_error(t, p):
+    """With alpha0 = 0 and k_a ~ 0 (no robust term) on the nominal plant, Upsilon = e_dot + lam e obeys
+    Upsilon_dot = -(k_c / Omega) Upsilon, so e(t) is a sum of two exponentials."""
+    a, lam = p.k_c / p.Omega, p.lam
+    e0 = p.x0 - 0.0
+    ups0 = (p.v0 - 0.2) + lam * e0
+    return (e0 - ups0 / (lam - a)) * np.exp(-lam * t) + ups0 / (lam - a) * np.exp(-a * t)
+
+
+def test_user_system_through_simulate_sweep_and_tune():
+    from ukjax import batch, sweep, tune
+    sys_ = _oscillator()
+    try:
+        p = default_params(system="osc", alpha0=0.0, k_a=1e-300, t_s=0.5)  # k_a > 0: alpha stays ~0
+        r = simulate(Config(system="osc", T=1.0), p, record_every=10)
+        np.testing.assert_allclose(r.record["e"][:, 0], _closed_form_error(r.record["t"], p), rtol=0, atol=1e-9)
+        assert "U_F_rms" in r.metrics and "e_x_rms" in r.metrics
+        # a sweep over k_c: each cell's error is the closed form's
+        spec = sweep.parse_spec({"sweep": {"system": "osc", "T": 1.0},
+                                 "fixed": {"alpha0": 0.0, "k_a": 1e-300, "t_s": 0.5},
+                                 "grid": {"k_c": [1.0, 2.0, 4.0]}})
+        out = batch.run_all(spec.cfg, sweep.base_params(spec), {"k_c": np.array([1.0, 2.0, 4.0])})
+        for i, kc in enumerate((1.0, 2.0, 4.0)):
+            one = simulate(Config(system="osc", T=1.0), p._replace(k_c=kc)).metrics
+            assert out["e_rms"][i] == pytest.approx(one["e_rms"], rel=1e-12)
+        # tune: two gradient steps on the nominal plant lower J
+        rep = tune.tune_and_evaluate(Config(system="osc", T=1.0), p, ("k_c", "lam"), steps=2, lr=0.05,
+                                     method="gradient")
+        assert rep.after.nominal["objective"] <= rep.before.nominal["objective"]
+    finally:
+        system.SYSTEMS.pop(sys_.name)
+        traj.TRAJECTORIES.pop("osc_sine")

@@ -192,3 +192,27 @@ def gains_from_mapping(data, source: str = "gains", names=None) -> tuple:
             continue
         out[k] = _number(v, f"{source}: {k}")
     return controller, out
+
+
+#: The owners of a parameter type's fields, in order (``by_owner``).
+OWNERS = ("plant", "arc", "law", "pid", "hardware", "metrics", "start")
+
+
+def by_owner(p):
+    """p's fields grouped by owner: a dict of NamedTuples {plant, arc, law, pid, hardware,
+    metrics, start} (each its own pytree; ``from_owners`` puts them back). The flat type stays
+    what the loop vmaps and differentiates; this is the view by owner."""
+    from collections import namedtuple
+    sys_ = system_of(p)
+    qs, vs = sys_.start
+    groups = {"arc": ARC_GAINS, "law": LAW_GAINS, "pid": PID_GAINS, "hardware": HARDWARE,
+              "metrics": METRIC_PARAMS, "start": tuple(qs) + tuple(vs)}
+    taken = {f for g in groups.values() for f in g}
+    groups = {"plant": tuple(f for f in p._fields if f not in taken), **groups}
+    return {k: namedtuple(k.capitalize(), groups[k])(*(getattr(p, f) for f in groups[k])) for k in OWNERS}
+
+
+def from_owners(groups: dict, ptype=Params):
+    """The flat parameter tuple of type ``ptype`` from ``by_owner``'s groups."""
+    flat = {f: v for g in groups.values() for f, v in g._asdict().items()}
+    return ptype(**flat)

@@ -165,14 +165,15 @@ def _draw_plants(key, fold: Optional[int], centre: dict, n: int, dist: PlantDist
     keys, so XLA compiles one threefry for them; the bits are those of seven separate calls."""
     if fold is not None:
         key = jax.random.fold_in(key, fold)
-    keys = jax.random.split(key, len(kinds))  # noise_seed draws from its own key, below
     dtype = jnp.result_type(float)
-    lo = jnp.asarray([KINDS[k](dist)[0] for _, k in kinds], dtype)
-    hi = jnp.asarray([KINDS[k](dist)[1] for _, k in kinds], dtype)
-    u = jax.vmap(lambda k, a, b: jax.random.uniform(k, (n,), dtype, a, b))(keys, lo, hi)
     vals = {}  # dm ~ U(0, dm_max); the others are base + U(-half, half)
-    for i, (f, k) in enumerate(kinds):
-        vals[f] = u[i] if k == "mass" else centre[f] + u[i]
+    if kinds:  # a system with no uncertain fields: every plant is the nominal one (but its noise seed)
+        keys = jax.random.split(key, len(kinds))  # noise_seed draws from its own key, below
+        lo = jnp.asarray([KINDS[k](dist)[0] for _, k in kinds], dtype)
+        hi = jnp.asarray([KINDS[k](dist)[1] for _, k in kinds], dtype)
+        u = jax.vmap(lambda k, a, b: jax.random.uniform(k, (n,), dtype, a, b))(keys, lo, hi)
+        for i, (f, k) in enumerate(kinds):
+            vals[f] = u[i] if k == "mass" else centre[f] + u[i]
     # each plant its own measurement noise, seeded by the key (so by --seed): an integer below
     # 2^24, exact in float32 too; used only when noise is on
     vals["noise_seed"] = jax.random.randint(jax.random.fold_in(key, len(kinds)), (n,), 0, 2 ** 24).astype(dtype)
@@ -212,7 +213,8 @@ def check_distribution(base: Params, dist: PlantDistribution) -> None:
     """Raise ValueError when ``dist`` around ``base`` allows a non-positive mass or motor constant."""
     sys_ = _system(base)
     rel = [f for f, k in sys_.sampled if k == "rel"]
-    if not (dist.dm_max < getattr(base, sys_.mass) and all(getattr(base, f) - dist.dT_half > -1 for f in rel)):
+    mass_ok = not any(k == "mass" for _, k in sys_.sampled) or dist.dm_max < getattr(base, sys_.mass)
+    if not (mass_ok and all(getattr(base, f) - dist.dT_half > -1 for f in rel)):
         raise ValueError("the plant distribution allows a non-positive mass or motor constant")
 
 
