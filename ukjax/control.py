@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from . import system as S
 from . import trajectory as traj
+from . import ukfe
 from .numerics import safe_hypot
 from .trajectory import path_and_derivatives
 
@@ -63,14 +64,43 @@ def gamma_tilde(q_dot, gamma: str) -> tuple:
     raise ValueError(f"unknown gamma {gamma!r}; use 'eq51' or 'eq50'")
 
 
+def _general_tau1(K, mbar, h):
+    return tuple(ukfe.nominal_constraint_force(K.A, jnp.stack(K.b), jnp.stack(mbar), jnp.stack(h)))
+
+
+def _general_W(K, mbar, Omega, v):
+    return tuple(ukfe.robust_map(K.A, jnp.stack(mbar), Omega, jnp.stack(v)))
+
+
+def _planar_tau1(K, mbar, h):
+    """A M^-1 A^T = I2 / m and A^T picks (X, Y): tau1 = (m b + h_xy, 0, ...)."""
+    tx, ty = mbar[0] * K.b[0] + h[0], mbar[1] * K.b[1] + h[1]
+    return (tx, ty) + (jnp.zeros_like(tx),) * (len(mbar) - 2)
+
+
+def _planar_W(K, mbar, Omega, v):
+    """A A^T = I2: W v = (m v / Omega, 0, ...)."""
+    wx, wy = (mbar[0] / Omega) * v[0], (mbar[1] / Omega) * v[1]
+    return (wx, wy) + (jnp.zeros_like(wx),) * (len(mbar) - 2)
+
+
+#: The UK law's tau1 (eq. 15) and W (eqs. 22, 26) per constraint shape (trajectory.Geometry.form):
+#: 'general' forms A's matrices and solves (m x m); 'planar' is the closed form for A = [I2 0].
+UK_FORMS = {"general": (_general_tau1, _general_W), "planar": (_planar_tau1, _planar_W)}
+
+
+def _form(con):
+    return UK_FORMS[traj.geometry(con).form]
+
+
 def tau1(con, K, mbar, h) -> tuple:
     """Nominal UK control of eq. (15): A^T (A M_bar^-1 A^T)^-1 [b + A M_bar^-1 (C_bar q_dot + G_bar)]."""
-    return traj.geometry(con).tau1(K, mbar, h)
+    return _form(con)[0](K, mbar, h)
 
 
 def tau2(con, K, mbar, p) -> tuple:
     """Feedback of eq. (22): -k_c W Upsilon, W = M_bar A^T (A A^T)^-1 Omega^-1."""
-    return traj.geometry(con).W(K, mbar, p.Omega, _scale(-p.k_c, K.ups))
+    return _form(con)[1](K, mbar, p.Omega, _scale(-p.k_c, K.ups))
 
 
 def tau3(con, K, mbar, p, Gamma) -> tuple:
@@ -78,7 +108,7 @@ def tau3(con, K, mbar, p, Gamma) -> tuple:
     mu sigma = sigma / max(||sigma||, eps) (continuous; NOTES.md)."""
     sigma = _scale(Gamma, K.ups)
     gain = -Gamma / safe_hypot(*sigma, min_norm=p.eps)
-    return traj.geometry(con).W(K, mbar, p.Omega, _scale(gain, sigma))
+    return _form(con)[1](K, mbar, p.Omega, _scale(gain, sigma))
 
 
 def leakage_law(p, alpha, gt, ups) -> tuple:

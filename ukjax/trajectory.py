@@ -14,7 +14,6 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from . import ukfe
 
 
 class Terms(NamedTuple):
@@ -29,18 +28,18 @@ class Terms(NamedTuple):
 
 
 class Geometry(NamedTuple):
-    """How the one UK law evaluates a constraint's matrices (pure functions, static).
+    """How a constraint's own terms are evaluated (pure functions, static).
 
-    terms(con, q, q_dot, t, p) -> Terms
-    tau1(K, mbar, h) -> 3-tuple: A^T (A M^-1 A^T)^-1 [b + A M^-1 h]          (eq. 15)
-    W(K, mbar, Omega, v) -> 3-tuple: M A^T (A A^T)^-1 Omega^-1 v              (eqs. 22, 26)
+    terms(con, q, q_dot, t, p) -> Terms (A, b, Upsilon)
+    form: the shape of A that the UK law's closed forms know ('general': any full-row-rank A,
+      its matrices formed and solved; 'planar': A = [I2 0]). The law itself, and its closed
+      forms per shape, live with the controller (control.py: UK_FORMS): a constraint knows its
+      own terms, not its controller.
     The general geometry works for any full-row-rank A (b by forward-mode autodiff); a
-    constraint may supply closed forms of the same three (``planar`` below): a specialisation of
-    the data, not a second copy of the law.
+    constraint may supply closed forms of its terms (``PLANAR`` below).
     """
     terms: Callable
-    tau1: Callable
-    W: Callable
+    form: str = "general"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -120,16 +119,8 @@ def _general_terms(con, q, q_dot, t, p):
     return Terms(A, tuple(b), tuple(ups))
 
 
-def _general_tau1(K, mbar, h):
-    return tuple(ukfe.nominal_constraint_force(K.A, jnp.stack(K.b), jnp.stack(mbar), jnp.stack(h)))
-
-
-def _general_W(K, mbar, Omega, v):
-    return tuple(ukfe.robust_map(K.A, jnp.stack(mbar), Omega, jnp.stack(v)))
-
-
-#: The general forms: b by ``second_order`` (jvp), tau1 and W by m x m solves.
-GENERAL = Geometry(_general_terms, _general_tau1, _general_W)
+#: The general terms: b by ``second_order`` (jvp); the law forms A's matrices and solves.
+GENERAL = Geometry(_general_terms, "general")
 
 
 def _planar_terms(con, q, q_dot, t, p):
@@ -141,20 +132,8 @@ def _planar_terms(con, q, q_dot, t, p):
     return Terms(None, b, ups)
 
 
-def _planar_tau1(K, mbar, h):
-    """A M^-1 A^T = I2 / m and A^T picks (X, Y): tau1 = (m b + h_xy, 0)."""
-    tx, ty = mbar[0] * K.b[0] + h[0], mbar[1] * K.b[1] + h[1]
-    return tx, ty, jnp.zeros_like(tx)
-
-
-def _planar_W(K, mbar, Omega, v):
-    """A A^T = I2: W v = (m v / Omega, 0)."""
-    wx, wy = (mbar[0] / Omega) * v[0], (mbar[1] / Omega) * v[1]
-    return wx, wy, jnp.zeros_like(wx)
-
-
-#: Closed forms for the planar servo constraint A = [I2 0] of a path (eqs. 52-53).
-PLANAR = Geometry(_planar_terms, _planar_tau1, _planar_W)
+#: Closed forms of the planar servo constraint A = [I2 0] of a path (eqs. 52-53).
+PLANAR = Geometry(_planar_terms, "planar")
 
 
 def geometry(con: Constraint) -> Geometry:

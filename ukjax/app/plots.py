@@ -495,7 +495,9 @@ def tune_comparison_figure(rows, title=""):
 
     def color(label):
         lo = label.lower()
-        ctrl = "pid" if "pid" in lo else "arc"
+        ctrl = next((c for c in ("pid", "arc") if c in lo), None)
+        if ctrl is None:  # another registered controller: grey, light before tuning
+            return "0.35" if "tuned" in lo else "0.75"
         return palette[(ctrl, "tuned" if "tuned" in lo else "default")]
     colors = [color(lb) for lb in labels]
     for ax, (k, lab, logy) in zip(axes, keys):
