@@ -346,6 +346,10 @@ def build_parser():
 
     p = sub.add_parser("params", help="every --set name with its unit, default per trajectory and controller")
     p.add_argument("--json", dest="as_json", action="store_true", help="print the table as JSON")
+    from . import system as _sys
+    p.add_argument("--system", default=None, metavar=_braces(_sys.names()),
+                   type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
+                   help="list another system's parameters (default: omni, the paper's robot)")
 
     p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): figures, compare.md, compare.csv")
     p.add_argument("runs", nargs="+", metavar="DIR", help="run folders written by `ukjax simulate` (or `ukjax tune`)")
