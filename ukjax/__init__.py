@@ -1,5 +1,6 @@
 """ukjax: a differentiable, batched JAX simulator of Udwadia-Kalaba adaptive robust
-constraint-following control of a three-wheeled omnidirectional robot, with a PID baseline."""
+constraint-following control of a three-wheeled omnidirectional robot, with a PID baseline, and of
+any mechanical system given as a ``System`` (ukjax.system; shipped: omni, diffdrive, carts)."""
 from . import xla as _xla
 
 _xla.apply()  # before JAX starts: XLA:CPU compiles each time loop whole (ukjax/xla.py)
@@ -10,6 +11,8 @@ from .sim import Config, rollout, METRIC_NAMES
 from .ukfe import udwadia_kalaba, udwadia_kalaba_full_rank, constraint_force
 from .trajectory import Constraint, path_constraint, register as register_trajectory, TRAJECTORIES
 from .objective import objective, Weights, needed as objective_needs
+from .system import System, register as register_system
+from .control import ControllerSpec, register as register_controller, register_law
 from .sim import simulate
 
 __version__ = "0.1.0"
