@@ -271,7 +271,23 @@ def build_parser():
     _hardware(p)
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
+    p.add_argument("--shard", default=None, metavar="I/N",
+                   help="run only part I of N of the grid (1 <= I <= N, e.g. a SLURM array index) into DIR; "
+                   "`ukjax merge` joins the N folders (docs/job-arrays.md)")
     _distributed(p)
+
+    p = sub.add_parser("merge", help="join the --shard folders of one sweep into one sweep folder")
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="the shard folders (`ukjax sweep ... --shard I/N`), all N")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for the merged sweep: results, heatmaps, results.nc, explore.html (created)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="devices for the dt/2 check of the best cells (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+    p = sub.add_parser("explore", help="rewrite explore.html (the interactive explorer) of a finished sweep")
+    p.add_argument("folder", metavar="DIR", help="a folder written by `ukjax sweep` (or `ukjax merge`)")
 
     p = sub.add_parser("tune", help="gain tuning: gradient (optax) where the gradient is informative, else CMA-ES")
     _common(p)
@@ -337,6 +353,8 @@ COMMANDS = {
     "simulate": ("ukjax.app.report", "run_simulate_cmd"),
     "reproduce": ("ukjax.app.report", "run_reproduce_cmd"),
     "sweep": ("ukjax.app.sweep", "run"),
+    "merge": ("ukjax.app.merge", "run"),
+    "explore": ("ukjax.app.explore", "run"),
     "tune": ("ukjax.app.tune", "run"),
     "bounds": ("ukjax.app.bounds", "run"),
     "bench": ("ukjax.bench.harness", "run"),

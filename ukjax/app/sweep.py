@@ -241,7 +241,8 @@ def chunk_ranges(spec: core.Spec, rows: int) -> list:
 
 def output_names(spec: core.Spec, sensitivity: bool = False) -> list:
     """The top-level names a finished sweep writes in its folder (meta.json last)."""
-    names = ["results.npz", "results.csv", "spec.toml" if spec.text is not None else "spec.json"]
+    names = ["results.npz", "results.csv", "results.nc", "explore.html",
+             "spec.toml" if spec.text is not None else "spec.json"]
     names += [stem + ".png" for h in spec.heatmaps for stem, _ in core.heatmap_outputs(spec, h, sensitivity)]
     return names + ["chunks", "meta.json"]
 
@@ -258,7 +259,8 @@ def _rate(rate) -> str:
 def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int] = None,
              chunk: Optional[int] = None, sensitivity: bool = False, progress: bool = True,
              T: Optional[float] = None, dt: Optional[float] = None, log=None,
-             hardware: Optional[dict] = None, overwrite: bool = False, warn=None) -> SweepResult:
+             hardware: Optional[dict] = None, overwrite: bool = False, warn=None, shard=None,
+             held=None) -> SweepResult:
     """Run a sweep spec and write results.npz, results.csv, meta.json, heatmaps and the spec copy.
 
     Args:
@@ -275,6 +277,9 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
       log: callable for one-line messages (default: none); warn: for warnings (default: log).
       hardware: {control_period, delay, saturation, anti_windup} overriding the spec's [sweep].
       overwrite: replace another run's outputs in out_dir (only the files ukjax writes).
+      shard: (I, N): run only the I-th of N parts of the chunks (app/shard.py) into out_dir,
+        which then holds chunks/ and shard.json, no results; ``ukjax merge`` joins the parts.
+      held: an OutputFolder of out_dir already held by the caller (``ukjax merge``).
     Returns:
       SweepResult(spec, arrays, meta, figures) (on processes other than 0: no arrays, no figures).
     Raises:
@@ -310,19 +315,26 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
             n_dev = batch.device_mesh(devices).size
             chunk = core.even_chunk(spec.group_size, chunk, n_dev, batch.DEFAULT_CHUNK)
             fp = core.fingerprint(spec, sensitivity)
+            if shard is not None:  # issue 34: checked before the folder is touched
+                from . import shard as _shard
+                _shard.check(spec, shard, chunk_ranges(spec, chunk * n_dev), several=jax.process_count() > 1)
             if writer:
                 files.check_writable(out_dir)
                 for name in output_names(spec, sensitivity):
                     files.check_name(out_dir, name, "output name")
-                folder = stack.enter_context(
-                    files.locked_output(out_dir, CMD, fp, overwrite=overwrite, prefix="--resume: " if resume else "",
-                                        other="a different spec, precision or --sensitivity setting"))
+                lock_fp = fp if shard is None else _shard.lock_fingerprint(fp, shard)
+                folder = held if held is not None else stack.enter_context(
+                    files.locked_output(out_dir, CMD, lock_fp, overwrite=overwrite, prefix="--resume: " if resume else "",
+                                        other="a different spec, precision, --sensitivity setting or --shard"))
                 plan = _plan(spec, out_dir, fp, resume, chunk * n_dev, warn)
+                if shard is not None:
+                    plan.update(skip=_shard.skipped(shard, len(chunk_ranges(spec, plan["rows"]))), shard=list(shard))
         except (ValueError, OSError) as e:
             err = e
         plan = dist.share(plan, err)  # process 0's refusal, or its plan, on every process
         return _run_held(spec, out_dir, folder, fp, writer, plan, devices=devices, chunk=chunk,
-                         n_dev=n_dev, sensitivity=sensitivity, progress=progress, log=log, t_start=t_start)
+                         n_dev=n_dev, sensitivity=sensitivity, progress=progress, log=log, t_start=t_start,
+                         shard=shard)
 
 
 def _plan(spec, out_dir, fp, resume, default_rows, warn) -> dict:
@@ -374,7 +386,7 @@ def _plan(spec, out_dir, fp, resume, default_rows, warn) -> dict:
 
 
 def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev, sensitivity,
-              progress, log, t_start):
+              progress, log, t_start, shard=None):
     import socket
 
     import jax
@@ -384,6 +396,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
     several = jax.process_count() > 1
     meta_path = os.path.join(out_dir, "meta.json")
     rows, done = plan["rows"], set(plan["done"])
+    skip = set(plan.get("skip") or ())  # a shard's chunks of the other shards
     wrt = core.sensitivity_params(spec) if sensitivity else ()
     runner = batch.make_runner(spec.cfg, spec.swept, chunk, devices, wrt)
     if rows != runner.rows:  # a resumed run keeps the chunk boundaries (and shapes) of the first
@@ -397,14 +410,14 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
     t_run = time.perf_counter()
     computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
     mine = 0  # rollouts this process's devices ran
-    todo = sum(z - a for i, (a, z) in enumerate(ranges) if i not in done)
+    todo = sum(z - a for i, (a, z) in enumerate(ranges) if i not in done and i not in skip)
     bar = _Bar(todo, progress and writer)
     base = core.base_params(spec)
     size = spec.group_size
     step = 0  # chunks run so far, the same count in every process (the preemption sync point)
     try:
         for i, (start, stop) in enumerate(ranges):
-            if i in done:
+            if i in done or i in skip:
                 continue
             # one Config (and compile) per static group; the chunk's rows are its global
             # rollout indices, which key the measurement noise
@@ -448,6 +461,10 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                                                            for d in runner.mesh.devices.flat),
                                        "rollouts": mine})
     wall = time.perf_counter() - t_start
+    if shard is not None:  # a shard: its chunks and shard.json, no results (ukjax merge)
+        from . import shard as _shard
+        return _shard.finish(spec, out_dir, folder, fp, writer, plan, sensitivity=sensitivity, computed=computed,
+                             wall=wall, run_s=run_s, versions=_versions())
     steps = computed * spec.cfg.n_steps
     meta = {
         "spec": spec.resolved, "fingerprint": fp,
@@ -489,6 +506,9 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
             try:
                 write_results(spec, out_dir, arrays, meta, samples)
                 figures = write_heatmaps(spec, out_dir, arrays, sensitivity, checks=meta["dt_check"])
+                from . import dataset, explore  # issue 34: labelled results and the explorer
+                dataset.write_sweep_nc(spec, out_dir, arrays, meta)
+                explore.write_explorer(spec, out_dir, arrays, meta)
                 meta["wall_s"] = time.perf_counter() - t_start
                 if computed:
                     meta["rollout_steps_per_s"] = steps / meta["wall_s"]
@@ -670,7 +690,7 @@ def _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32=False, la
 def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivity=False,
         no_progress=False, control_period=None, delay=None, saturation=None, anti_windup=None,
         overwrite=False, distributed=False, coordinator=None, num_processes=None, process_id=None,
-        init_timeout=None):
+        init_timeout=None, shard=None):
     """``ukjax sweep SPEC.toml --out DIR [--resume] [--devices N] [--chunk N] [--x32] [--sensitivity]
     [--control-period S] [--delay N] [--saturation hard|smooth] [--anti-windup none|freeze]
     [--distributed [--coordinator HOST:PORT --num-processes N --process-id I] [--init-timeout S]]``.
@@ -689,7 +709,14 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
     dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    if shard is not None:  # issue 34: a part of the grid (app/shard.py)
+        from . import shard as _shard
+        shard = _shard.parse(shard)
+        if distributed:
+            _shard.check(None, shard, [None] * shard[1], several=True)
     launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    if shard is not None:
+        launch = list(launch) + ["--shard", f"{shard[0]}/{shard[1]}"]
 
     def hint():
         return _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32, launch)
@@ -713,12 +740,18 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
             dist.settle(err)
             res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
                            progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
-                           warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
+                           warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite, shard=shard)
     except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated)
         raise type(err)(hint()) from None
     except dist.PeerLost as err:
         dist.abandon(f"ukjax {CMD}: error: {err}; {hint()}")
     if not writer:
+        return None
+    if shard is not None:
+        m = res.meta
+        print(f"shard {shard[0]}/{shard[1]}: chunks {m['chunks'][0]}..{m['chunks'][1] - 1} of {m['n_chunks']} "
+              f"(rollouts {m['rows'][0]}..{m['rows'][1] - 1}; {m['computed_rollouts']} run) in {m['wall_s']:.1f} s; "
+              f"wrote {out}; join the {shard[1]} shards with: ukjax merge DIR... --out DIR")
         return None
     m = res.meta
     rate_s = _rate(m["rollout_steps_per_s"])
