@@ -12,3 +12,12 @@ from .objective import objective, Weights, needed as objective_needs
 from .sim import simulate
 
 __version__ = "0.1.0"
+
+
+def load(path):
+    """The labelled results of a ukjax output folder as an xarray Dataset (issue 34): a sweep's
+    results.nc (dimensions: the grid axes and the sample axis), a simulate folder's time series,
+    a tune folder's history. See ukjax.app.dataset.load; the reader lives in the shell (files),
+    imported on first use, so that ``import ukjax`` stays free of file I/O and of xarray."""
+    import importlib
+    return importlib.import_module("ukjax.app.dataset").load(path)
