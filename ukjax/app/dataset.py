@@ -138,10 +138,27 @@ def _open(path):
         return ds.load()
 
 
+def read_sweep(d: str) -> tuple:
+    """(arrays, meta) of a finished sweep folder (results.npz, meta.json; as app/sweep.read_results);
+    ValueError (one line) when meta.json, written last, is missing or either file is unreadable."""
+    meta_path = os.path.join(d, "meta.json")
+    if not os.path.exists(meta_path):
+        raise ValueError(f"{d!r} holds no finished sweep (no meta.json); finish it with --resume")
+    try:
+        meta = _read_json(meta_path)
+        with np.load(os.path.join(d, "results.npz"), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, RecursionError) as err:
+        raise ValueError(f"{d!r} holds no readable sweep results "
+                         f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{d!r}: meta.json is damaged")
+    return arrays, meta
+
+
 def _sweep_from_npz(d: str):
     """The Dataset of a sweep folder without results.nc (written before it existed)."""
-    from . import sweep as app_sweep
-    arrays, meta = app_sweep.read_results(d)
+    arrays, meta = read_sweep(d)
     return sweep_dataset(spec_from_meta(meta, d), arrays, meta)
 
 
@@ -178,7 +195,7 @@ def spec_from_meta(meta: dict, where: str = "") -> core.Spec:
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
         raise ValueError(f"{where or 'the folder'!r}: meta.json holds no spec ukjax can read "
                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
-    if fp != meta.get("fingerprint"):
+    if fp != meta.get("fingerprint") or files._jsonable(spec.resolved) != files._jsonable(resolved):
         raise ValueError(f"{where or 'the folder'!r}: meta.json's spec does not give its fingerprint "
                          f"({fp} against {meta.get('fingerprint')}); the folder is damaged")
     return spec

@@ -118,17 +118,10 @@ def run(folder):
     (files.locked_output) as the sweep that wrote it, and explore.html joins its run marker.
     Anything else: one line (ValueError / OSError), nothing written.
     """
-    from . import sweep as app_sweep
     d = str(folder)
     if not os.path.isdir(d):
         raise ValueError(f"{d!r} is not a folder")
-    try:
-        arrays, meta = app_sweep.read_results(d)
-    except ValueError as err:
-        raise ValueError(f"{d!r} is not a finished sweep: {err}") from None
-    except (OSError, KeyError, TypeError) as err:  # meta.json or results.npz unreadable
-        raise ValueError(f"{d!r} is not a finished sweep: cannot read its results "
-                         f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
+    arrays, meta = dataset.read_sweep(d)
     spec = dataset.spec_from_meta(meta, d)
     missing = [k for k in ("diverged",) + tuple(spec.grid) if k not in arrays]
     if missing or any(np.asarray(arrays[k]).shape != spec.shape for k in core.output_names(arrays)):

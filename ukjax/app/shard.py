@@ -73,13 +73,11 @@ def output_names(spec: core.Spec) -> list:
     return ["spec.toml" if spec.text is not None else "spec.json", "chunks", NAME]
 
 
-def finish(spec, out_dir, folder, fp, writer, plan, *, sensitivity, computed, wall, run_s, versions):
-    """After a shard's chunks: the spec copy and shard.json (last), the folder marked complete.
-    Returns a SweepResult without arrays."""
+def finish(spec, out_dir, folder, fp, writer, plan, ranges, *, sensitivity, computed, wall, run_s, versions):
+    """After a shard's chunks (``ranges``: the sweep's chunk layout): the spec copy and
+    shard.json (last), the folder marked complete. Returns shard.json's content."""
     from . import distributed as dist
-    from . import sweep as app_sweep
     rows = plan["rows"]
-    ranges = app_sweep.chunk_ranges(spec, rows)
     shard = plan["shard"]
     block = chunk_block(shard, len(ranges))
     info = {"shard": list(shard), "fingerprint": fp, "spec": spec.resolved, "sensitivity": bool(sensitivity),
@@ -99,4 +97,4 @@ def finish(spec, out_dir, folder, fp, writer, plan, *, sensitivity, computed, wa
         except (ValueError, OSError) as e:
             err = e
     dist.settle(err)
-    return app_sweep.SweepResult(spec, {}, info, [])
+    return info

@@ -463,8 +463,9 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
     wall = time.perf_counter() - t_start
     if shard is not None:  # a shard: its chunks and shard.json, no results (ukjax merge)
         from . import shard as _shard
-        return _shard.finish(spec, out_dir, folder, fp, writer, plan, sensitivity=sensitivity, computed=computed,
-                             wall=wall, run_s=run_s, versions=_versions())
+        info = _shard.finish(spec, out_dir, folder, fp, writer, plan, ranges, sensitivity=sensitivity,
+                             computed=computed, wall=wall, run_s=run_s, versions=_versions())
+        return SweepResult(spec, {}, info, [])
     steps = computed * spec.cfg.n_steps
     meta = {
         "spec": spec.resolved, "fingerprint": fp,
