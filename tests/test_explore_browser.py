@@ -176,6 +176,8 @@ def test_explorer_in_headless_chromium(done):
             page.keyboard.press("ArrowRight")
             _check(_shown(page), spec, arrays, "U_rms", "mean", {"k_c": 1, "sample": 1})
             # the parallel coordinates: every rollout that did not diverge, one axis per grid axis and metric
+            page.click("#par-draw")
+            page.wait_for_function("document.getElementById('par').data !== undefined", timeout=60000)
             par = page.evaluate("() => { const t = document.getElementById('par').data[0];"
                                 " return {type: t.type, n: t.dimensions.length, lines: t.dimensions[0].values.length}; }")
             assert par["type"] == "parcoords"

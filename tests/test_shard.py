@@ -111,6 +111,14 @@ def test_bad_shard_one_line_exit_2_nothing_written(runs, capsys, tmp_path, shard
     assert not out.exists()
 
 
+def test_shard_with_distributed_is_refused(runs, capsys, tmp_path):
+    out = tmp_path / "out"
+    code, _, err = _main(["sweep", str(runs[0] / "spec.toml"), "--out", str(out), "--shard", "1/2", "--distributed"],
+                         capsys)
+    assert code == 2 and err.count("\n") == 1 and "--shard and --distributed" in err, err
+    assert not out.exists()
+
+
 def _bad_merge(capsys, dirs, out, match):
     code, _, err = _main(["merge", *map(str, dirs), "--out", str(out)], capsys)
     assert code == 2 and err.count("\n") == 1 and err.startswith("ukjax merge: error:"), err

@@ -424,7 +424,18 @@
     // a sweep of one axis: a strip (the second axis is the sample axis when there is one)
     state.y = xyAxes.find((a) => a !== state.x) || state.x;
   }
-  buildPar();
+  // the parallel coordinates are drawn on request: WebGL, one line per rollout (16384 lines x 23
+  // axes take seconds with a GPU, much longer in a software renderer)
+  const parButton = document.getElementById("par-draw");
+  parButton.addEventListener("click", () => {
+    parButton.disabled = true;
+    parButton.textContent = "drawing " + parRows.length + " rollouts...";
+    setTimeout(() => {
+      buildPar();
+      colourPar(D.metrics[metricIndex(state.metric)]);
+      parButton.style.display = "none";
+    }, 0);
+  });
   toControls();
   render();
   window.ukjaxExplorer = {data: D, state: state, view: () => view, ready: true};

@@ -70,6 +70,11 @@ def explorer_data(spec: core.Spec, arrays: dict, meta: dict) -> dict:
         vals = spec.grid[a] if a in spec.grid else np.arange(n)
         axes.append({"name": a, "unit": dataset._unit(a), "log": a in spec.log_axes, "grid": a in spec.grid,
                      "values": [float(v) for v in vals], "long_name": dataset._long_name(a)})
+    shape = list(spec.shape)
+    if len(axes) == 1:  # a sweep of one axis: a strip, over a second axis of one value
+        axes.append({"name": "(none)", "unit": "-", "log": False, "grid": False, "values": [0.0],
+                     "long_name": "no second axis"})
+        shape.append(1)
     metrics = []
     for k in names:
         signed = k.startswith("d_")
@@ -80,7 +85,7 @@ def explorer_data(spec: core.Spec, arrays: dict, meta: dict) -> dict:
     sw = spec.resolved["sweep"]
     title = (f"{sw['trajectory']}, {spec.cfg.controller.upper()}, T = {spec.cfg.T:g} s: "
              + " x ".join(f"{a} ({n})" for a, n in zip(spec.axes, spec.shape)) + f" = {spec.n} rollouts")
-    return {"format": 1, "title": title, "fingerprint": meta.get("fingerprint"), "shape": list(spec.shape),
+    return {"format": 1, "title": title, "fingerprint": meta.get("fingerprint"), "shape": shape,
             "axes": axes, "metrics": metrics, "values": _b64(values), "flag_names": flags, "flags": _b64(bits),
             "flagged": list(core.FLAGGED), "heatmaps": [_heatmap_preset(spec, h, checks) for h in spec.heatmaps]}
 
@@ -99,7 +104,8 @@ def page(data: dict) -> str:
             f"<script>{get_plotlyjs()}</script>\n</head>\n<body>\n"
             f"<h1>ukjax sweep explorer</h1>\n<p id=\"subtitle\">{title}</p>\n"
             "<div id=\"app\"><div id=\"controls\"></div><div id=\"heat\"></div></div>\n"
-            "<h2>Parallel coordinates: every rollout that did not diverge</h2>\n<div id=\"par\"></div>\n"
+            "<h2>Parallel coordinates: every rollout that did not diverge</h2>\n"
+            "<button id=\"par-draw\" type=\"button\">draw the parallel coordinates</button>\n<div id=\"par\"></div>\n"
             f"<script type=\"application/json\" id=\"ukjax-data\">{blob}</script>\n"
             f"<script>\n{script}</script>\n</body>\n</html>\n")
 

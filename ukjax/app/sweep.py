@@ -709,12 +709,12 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
 
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
-    dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
     if shard is not None:  # issue 34: a part of the grid (app/shard.py)
         from . import shard as _shard
         shard = _shard.parse(shard)
         if distributed:
             _shard.check(None, shard, [None] * shard[1], several=True)
+    dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
     launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
     if shard is not None:
         launch = list(launch) + ["--shard", f"{shard[0]}/{shard[1]}"]
