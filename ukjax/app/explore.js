@@ -235,14 +235,14 @@
     const ext = extent(vals);
     if (meta.signed && ext) {
       const lim = Math.max(Math.abs(ext[0]), Math.abs(ext[1])) || 1;
-      return {log: false, z: (v) => v, opts: {colorscale: "RdBu", reversescale: true, zmin: -lim, zmax: lim, zmid: 0}, lo: -lim, hi: lim};
+      return {log: false, z: (v) => v, opts: {colorscale: "RdBu", zmin: -lim, zmax: lim, zmid: 0}, lo: -lim, hi: lim};
     }
     if (ext) {
       const [lo, hi] = ext;
       if (lo > 0 && (meta.log_colour || hi / lo > 20)) {
         const a = Math.log10(lo), b = Math.log10(hi);
         const ticks = [];
-        const step = b - a < 1.5 ? [1, 2, 5] : [1];
+        const step = b - a < 0.8 ? [1, 1.5, 2, 3, 4, 5, 6, 7, 8] : b - a < 1.5 ? [1, 2, 3, 5] : b - a < 3 ? [1, 2, 5] : [1];
         for (let e = Math.floor(a); e <= Math.ceil(b); e++) {
           step.forEach((s) => { const t = Math.log10(s) + e; if (t >= a - 1e-9 && t <= b + 1e-9) ticks.push(t); });
         }
@@ -303,7 +303,8 @@
     const cbTitle = label(meta) + (col.log ? " (log scale)" : "");
     const traces = [Object.assign({type: "heatmap", x: xe, y: ye, z: z, customdata: raw, text: text,
                                    hovertemplate: "%{text}<extra></extra>", name: meta.name, showscale: true},
-                                  col.opts, {colorbar: Object.assign({title: {text: cbTitle, side: "right"}}, col.opts.colorbar || {})})];
+                                  col.opts, {colorbar: Object.assign({title: {text: cbTitle, side: "right"}, exponentformat: "e"},
+                                                                     col.opts.colorbar || {})})];
     // hatches: black on light cells, white on dark ones
     const light = (c) => {
       const v = R.vals[c];
@@ -381,7 +382,8 @@
       const vals = values.map((v) => Number.isFinite(v) && v > 0 ? Math.log10(v) : Math.log10(lo));
       const ticks = [];
       for (let e = Math.ceil(Math.log10(lo)); e <= Math.floor(Math.log10(hi)); e++) ticks.push(e);
-      return {label: name + " [" + unit + "]", values: vals, tickvals: ticks, ticktext: ticks.map((t) => g(Math.pow(10, t), 3))};
+      if (ticks.length < 2) return {label: "log10 " + name + " [" + unit + "]", values: vals};
+      return {label: name + " [" + unit + "] (log)", values: vals, tickvals: ticks, ticktext: ticks.map((t) => g(Math.pow(10, t), 3))};
     }
     return {label: name + " [" + unit + "]", values: values.map((v) => Number.isFinite(v) ? v : lo)};
   }
@@ -410,7 +412,7 @@
     const log = !meta.signed && lo > 0 && (meta.log_colour || hi / lo > 20);
     const c = vals.map((v) => Number.isFinite(v) ? (log ? Math.log10(v) : v) : (log ? Math.log10(lo) : lo));
     Plotly.restyle(par, {"line.color": [c], "line.colorbar.title.text": (log ? "log10 " : "") + label(meta),
-                         "line.colorscale": meta.signed ? "RdBu" : "Viridis"}, [0]);
+                         "line.colorscale": meta.signed ? "RdBu" : "Viridis", "line.cmid": meta.signed ? 0 : null}, [0]);
   }
 
   if (D.heatmaps.length) applyPreset(0);
