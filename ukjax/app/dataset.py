@@ -106,8 +106,9 @@ def sweep_dataset(spec: core.Spec, arrays: dict, meta: dict):
     grid = " x ".join(f"{k} ({n})" for k, n in zip(dims, spec.shape))
     attrs = {"title": f"ukjax sweep: {sw['trajectory']}, {spec.cfg.controller.upper()}, T = {spec.cfg.T:g} s; {grid}",
              "Conventions": "CF-1.8", "source": "ukjax sweep", "axes": json.dumps(list(dims)),
-             "spec": json.dumps(spec.resolved, sort_keys=True), "log_axes": json.dumps(list(spec.log_axes)),
-             "versions": json.dumps(meta.get("versions", {}), sort_keys=True)}
+             "spec": json.dumps(files._jsonable(spec.resolved), sort_keys=True),  # as meta.json: inf -> null
+             "log_axes": json.dumps(list(spec.log_axes)),
+             "versions": json.dumps(files._jsonable(meta.get("versions", {})), sort_keys=True)}
     if spec.text is not None:
         attrs["spec_toml"] = spec.text
     for k in META_ATTRS:
@@ -159,7 +160,7 @@ def read_sweep(d: str) -> tuple:
 def _sweep_from_npz(d: str):
     """The Dataset of a sweep folder without results.nc (written before it existed)."""
     arrays, meta = read_sweep(d)
-    return sweep_dataset(spec_from_meta(meta, d), arrays, meta)
+    return sweep_dataset(spec_of_folder(meta, d), arrays, meta)
 
 
 def _spec_tables(resolved: dict) -> dict:
@@ -184,21 +185,45 @@ def _spec_tables(resolved: dict) -> dict:
     return out
 
 
-def spec_from_meta(meta: dict, where: str = "") -> core.Spec:
-    """The Spec of a finished sweep, rebuilt from meta.json's resolved spec and checked against
-    its fingerprint (ValueError, one line, when it cannot be)."""
+def spec_from_meta(meta: dict, where: str = "", text: str | None = None) -> core.Spec:
+    """The Spec of a finished sweep (meta.json) or shard (shard.json), checked against its
+    fingerprint and resolved spec (ValueError, one line, when it cannot be rebuilt).
+
+    text: the spec copy's TOML (spec.toml beside it), parsed with the resolved T, dt and hardware
+    settings as the command's overrides; without it (a spec given as a dict) the spec is rebuilt
+    from the resolved tables (which cannot hold an infinite value: JSON has none)."""
+    name = where or "the folder"
     try:
         resolved = meta["spec"]
-        spec = core.parse_spec(_spec_tables(resolved))
-        spec = spec._replace(log_axes=tuple(resolved.get("log_axes") or ()))
+        if text is not None:
+            sw = resolved["sweep"]
+            hardware = {k: sw[k] for k in core.HARDWARE_KEYS if k in sw}
+            spec = core.parse_toml(text, source=f"{name!r}: spec.toml", T=sw.get("T"), dt=sw.get("dt"),
+                                   hardware=hardware)
+        else:
+            spec = core.parse_spec(_spec_tables(resolved))
+            spec = spec._replace(log_axes=tuple(resolved.get("log_axes") or ()))
         fp = core.fingerprint(spec, bool(meta.get("sensitivity")), meta.get("dtype"))
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
-        raise ValueError(f"{where or 'the folder'!r}: meta.json holds no spec ukjax can read "
+        raise ValueError(f"{name!r}: the spec of its results cannot be rebuilt "
                          f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
     if fp != meta.get("fingerprint") or files._jsonable(spec.resolved) != files._jsonable(resolved):
-        raise ValueError(f"{where or 'the folder'!r}: meta.json's spec does not give its fingerprint "
+        raise ValueError(f"{name!r}: its spec copy and meta data do not give its fingerprint "
                          f"({fp} against {meta.get('fingerprint')}); the folder is damaged")
     return spec
+
+
+def spec_of_folder(meta: dict, d: str) -> core.Spec:
+    """spec_from_meta with the folder's spec.toml, when it has one."""
+    path = os.path.join(d, "spec.toml")
+    text = None
+    if os.path.exists(path):
+        try:
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except (OSError, UnicodeDecodeError) as err:
+            raise ValueError(f"cannot read {path!r}: {getattr(err, 'strerror', None) or err}") from None
+    return spec_from_meta(meta, d, text)
 
 
 def _read_json(path):

@@ -94,7 +94,7 @@
     const lab = el("label", {for: "fix-" + a.name}, "");
     lab.appendChild(box);
     lab.appendChild(document.createTextNode(" fix " + label(a) + " at "));
-    const val = el("span", {id: "atv-" + a.name}, g(a.values[0]));
+    const val = el("span", {id: "atv-" + a.name}, a.text[0]);
     lab.appendChild(val);
     const rng = el("input", {type: "range", id: "at-" + a.name, min: "0", max: String(a.values.length - 1),
                              step: "1", value: "0"});
@@ -120,7 +120,7 @@
       r.box.checked = i !== null;
       r.rng.disabled = i === null;
       if (i !== null) r.rng.value = String(i);
-      r.val.textContent = g(a.values[i === null ? Number(r.rng.value) : i]);
+      r.val.textContent = a.text[i === null ? Number(r.rng.value) : i];
     });
   }
   function applyPreset(i) {
@@ -257,9 +257,9 @@
   }
   function cellText(R, c, xa, ya) {
     const ix = c % R.nx, iy = Math.floor(c / R.nx);
-    const lines = [xa.name + " = " + g(xa.values[ix]) + unitText(xa.unit) + ", " + ya.name + " = " + g(ya.values[iy]) + unitText(ya.unit)];
+    const lines = [xa.name + " = " + xa.text[ix] + unitText(xa.unit) + ", " + ya.name + " = " + ya.text[iy] + unitText(ya.unit)];
     const others = D.axes.filter((a) => a.name !== xa.name && a.name !== ya.name);
-    const fixedTxt = others.filter((a) => state.fixed[a.name] !== null).map((a) => a.name + " = " + g(a.values[state.fixed[a.name]]));
+    const fixedTxt = others.filter((a) => state.fixed[a.name] !== null).map((a) => a.name + " = " + a.text[state.fixed[a.name]]);
     const red = others.filter((a) => state.fixed[a.name] === null).map((a) => a.name);
     if (fixedTxt.length) lines.push(fixedTxt.join(", "));
     if (red.length) lines.push(state.reduce + " over " + red.join(", ") + " (" + R.ntot[c] + " rollouts)");
@@ -340,24 +340,24 @@
       traces.push({type: "scatter", mode: "markers", x: [xa.values[ix]], y: [ya.values[iy]], hoverinfo: "skip",
                    name: "best cell" + (R.masked.some((m) => m) ? " the mask leaves" : ""),
                    marker: {symbol: "star", size: 18, color: "white", line: {width: 1.5, color: "black"}}});
-      sub = state.best + " " + g(R.vals[R.best]) + unitText(meta.unit) + " at " + xa.name + " = " + g(xa.values[ix]) + ", " +
-            ya.name + " = " + g(ya.values[iy]);
+      sub = state.best + " " + g(R.vals[R.best]) + unitText(meta.unit) + " at " + xa.name + " = " + xa.text[ix] + ", " +
+            ya.name + " = " + ya.text[iy];
       const h = state.preset === null ? null : D.heatmaps[state.preset];
       if (h && h.moved && h.moved_index && h.moved_index[0] === iy && h.moved_index[1] === ix) sub += "<br>" + h.moved;
     } else if (state.best !== "none") {
       sub = "no cell left by the mask";
     }
-    if (state.mark && state.mark.x_axis === xa.name && state.mark.y_axis === ya.name) {
+    if (state.mark && state.mark.x_axis === xa.name && state.mark.y_axis === ya.name && !xa.indexed && !ya.indexed) {
       traces.push({type: "scatter", mode: "markers", x: [state.mark.x], y: [state.mark.y], name: state.mark.label, hoverinfo: "skip",
                    marker: {symbol: "circle-cross-open", size: 16, color: "#d62728", line: {width: 2.5, color: "#d62728"}}});
     }
     const others = D.axes.filter((a) => a !== xa && a !== ya);
-    const how = others.filter((a) => state.fixed[a.name] !== null).map((a) => a.name + " = " + g(a.values[state.fixed[a.name]]));
+    const how = others.filter((a) => state.fixed[a.name] !== null).map((a) => a.name + " = " + a.text[state.fixed[a.name]]);
     const red = others.filter((a) => state.fixed[a.name] === null).map((a) => a.name);
     if (red.length) how.push(state.reduce + " over " + red.join(", "));
     const axis = (a, e, log) => ({title: {text: label(a)}, type: log ? "log" : "linear",
                                   tickvals: a.values.length <= 16 ? a.values : undefined,
-                                  ticktext: a.values.length <= 16 ? a.values.map((v) => g(v, 3)) : undefined,
+                                  ticktext: a.values.length <= 16 ? a.text : undefined,
                                   range: log ? [Math.log10(e[0]), Math.log10(e[e.length - 1])] : [e[0], e[e.length - 1]],
                                   showgrid: false, zeroline: false});
     const layout = {title: {text: meta.title + (how.length ? "<br><span style='font-size:12px'>" + how.join("; ") + "</span>" : "") +

@@ -67,12 +67,16 @@ def explorer_data(spec: core.Spec, arrays: dict, meta: dict) -> dict:
         bits |= np.asarray(arrays[f], bool).reshape(-1).astype(np.uint8) << i
     axes = []
     for a, n in zip(spec.axes, spec.shape):
-        vals = spec.grid[a] if a in spec.grid else np.arange(n)
-        axes.append({"name": a, "unit": dataset._unit(a), "log": a in spec.log_axes, "grid": a in spec.grid,
-                     "values": [float(v) for v in vals], "long_name": dataset._long_name(a)})
+        vals = np.asarray(spec.grid[a] if a in spec.grid else np.arange(n), float)
+        # an axis with a value of no position (U_max = inf: no limit) is drawn by index
+        indexed = not np.isfinite(vals).all()
+        axes.append({"name": a, "unit": dataset._unit(a), "log": a in spec.log_axes and not indexed,
+                     "grid": a in spec.grid, "indexed": bool(indexed),
+                     "values": [float(i) for i in range(n)] if indexed else [float(v) for v in vals],
+                     "text": [f"{v:.4g}" for v in vals], "long_name": dataset._long_name(a)})
     shape = list(spec.shape)
     if len(axes) == 1:  # a sweep of one axis: a strip, over a second axis of one value
-        axes.append({"name": "(none)", "unit": "-", "log": False, "grid": False, "values": [0.0],
+        axes.append({"name": "(none)", "unit": "-", "log": False, "grid": False, "indexed": True, "values": [0.0], "text": [""],
                      "long_name": "no second axis"})
         shape.append(1)
     metrics = []
@@ -128,7 +132,7 @@ def run(folder):
     if not os.path.isdir(d):
         raise ValueError(f"{d!r} is not a folder")
     arrays, meta = dataset.read_sweep(d)
-    spec = dataset.spec_from_meta(meta, d)
+    spec = dataset.spec_of_folder(meta, d)
     missing = [k for k in ("diverged",) + tuple(spec.grid) if k not in arrays]
     if missing or any(np.asarray(arrays[k]).shape != spec.shape for k in core.output_names(arrays)):
         raise ValueError(f"{d!r} is not a finished sweep: results.npz does not fit its meta.json")

@@ -78,11 +78,7 @@ def check(dirs) -> tuple:
         raise ValueError(f"shard{'s' if len(missing) > 1 else ''} {', '.join(f'{i}/{n}' for i in missing)} "
                          f"{'are' if len(missing) > 1 else 'is'} missing (given: "
                          f"{', '.join(f'{i}/{n}' for i in sorted(seen))})")
-    spec = dataset.spec_from_meta(first, first["_dir"])
-    text_path = os.path.join(first["_dir"], "spec.toml")
-    if os.path.exists(text_path):
-        with open(text_path, encoding="utf-8") as f:
-            spec = spec._replace(text=f.read())
+    spec = dataset.spec_of_folder(first, first["_dir"])
     rows, fp = first["chunk_rows"], first["fingerprint"]
     ranges = app_sweep.chunk_ranges(spec, rows)
     if len(ranges) != first["n_chunks"]:
