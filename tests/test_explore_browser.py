@@ -182,7 +182,8 @@ def test_explorer_in_headless_chromium(done):
                                 " return {type: t.type, n: t.dimensions.length, lines: t.dimensions[0].values.length}; }")
             assert par["type"] == "parcoords"
             assert par["lines"] == int((~arrays["diverged"]).sum())
-            assert par["n"] == len(spec.axes) + len([m for m in core.FLOAT_METRICS if m in arrays])
+            shown_metrics = {"e_max", "e_rms", "e_ss_rms", "U_rms", "U_peak", "alpha_max", "objective"}
+            assert par["n"] == len(spec.axes) + len(shown_metrics)
             page.wait_for_timeout(300)  # any late error of a redraw
         finally:
             browser.close()

@@ -387,14 +387,19 @@
     }
     return {label: name + " [" + unit + "]", values: values.map((v) => Number.isFinite(v) ? v : lo)};
   }
+  // the outputs the parallel coordinates show unless "every output" is ticked: the spec's heatmap
+  // outputs and the usual ones (fewer axes draw faster)
+  const PAR_METRICS = D.heatmaps.map((h) => h.metric).concat(
+    ["e_rms", "e_ss_rms", "e_max", "U_rms", "U_peak", "alpha_max", "objective"]);
   function buildPar() {
     const dims = [];
     D.axes.forEach((a, k) => {
       const vals = parRows.map((r) => a.values[Math.floor(r / STRIDE[k]) % SHAPE[k]]);
       dims.push(dimOf(vals, a.name, a.unit || "-", a.log));
     });
+    const all = document.getElementById("par-all").checked;
     D.metrics.forEach((m, k) => {
-      if (m.signed) return;
+      if (m.signed || !(all || PAR_METRICS.includes(m.name))) return;
       const vals = parRows.map((r) => VAL[k * N + r]);
       const [lo, hi] = extent(vals) || [0, 1];
       dims.push(dimOf(vals, m.name, m.unit || "-", lo > 0 && (m.log_colour || hi / lo > 20)));
@@ -432,6 +437,7 @@
   parButton.addEventListener("click", () => {
     parButton.disabled = true;
     parButton.textContent = "drawing " + parRows.length + " rollouts...";
+    document.getElementById("par-all").disabled = true;
     setTimeout(() => {
       buildPar();
       colourPar(D.metrics[metricIndex(state.metric)]);

@@ -109,7 +109,9 @@ def page(data: dict) -> str:
             f"<h1>ukjax sweep explorer</h1>\n<p id=\"subtitle\">{title}</p>\n"
             "<div id=\"app\"><div id=\"controls\"></div><div id=\"heat\"></div></div>\n"
             "<h2>Parallel coordinates: every rollout that did not diverge</h2>\n"
-            "<button id=\"par-draw\" type=\"button\">draw the parallel coordinates</button>\n<div id=\"par\"></div>\n"
+            "<button id=\"par-draw\" type=\"button\">draw the parallel coordinates</button>\n"
+            "<label><input type=\"checkbox\" id=\"par-all\"> of every output (else the heatmaps' and e_rms, "
+            "e_ss_rms, e_max, U_rms, U_peak, alpha_max, objective)</label>\n<div id=\"par\"></div>\n"
             f"<script type=\"application/json\" id=\"ukjax-data\">{blob}</script>\n"
             f"<script>\n{script}</script>\n</body>\n</html>\n")
 
