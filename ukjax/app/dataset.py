@@ -198,6 +198,8 @@ def spec_from_meta(meta: dict, where: str = "", text: str | None = None) -> core
         if text is not None:
             sw = resolved["sweep"]
             hardware = {k: sw[k] for k in core.HARDWARE_KEYS if k in sw}
+            if sw.get("system"):  # a --system flag's choice (resolved names a system other than omni)
+                hardware["system"] = sw["system"]
             spec = core.parse_toml(text, source=f"{name!r}: spec.toml", T=sw.get("T"), dt=sw.get("dt"),
                                    hardware=hardware)
         else:

@@ -97,10 +97,11 @@ def path_figure(records, title=""):
     return fig
 
 
-def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
+def axis_figure(records, axis, zoom=(8.0, 10.0), title="", name=None):
     """X(t) or Y(t) against the ideal (paper Figs. 3-4, 11-12), with a zoomed inset.
 
-    Args: records {name: record}; axis 0 (X) or 1 (Y); zoom (t0, t1) window of the inset [s].
+    Args: records {name: record}; axis 0 (X) or 1 (Y); zoom (t0, t1) window of the inset [s];
+    name: the coordinate's name on the axis (default X or Y).
     """
     first = next(iter(records.values()))
     t = first["t"]
@@ -113,7 +114,7 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     for name, tt, v in series:
         st, lb = _style(name)
         ax.plot(tt, v, label=lb, **st)
-    name = "XY"[axis]
+    name = name or "XY"[axis]
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{name} [m]")
     ax.grid(alpha=0.3)
@@ -133,10 +134,11 @@ def axis_figure(records, axis, zoom=(8.0, 10.0), title=""):
     return fig
 
 
-def voltage_figure(records, title="", U_max=None):
+def voltage_figure(records, title="", U_max=None, inputs=("A", "B", "C"), unit="V"):
     """Wheel voltages U_A, U_B, U_C over time (paper Fig. 5), one panel per wheel; a finite
-    U_max [V] is drawn as dashed lines at +-U_max."""
-    fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.0), sharex=True)
+    U_max [V] is drawn as dashed lines at +-U_max. inputs, unit: another system's inputs."""
+    fig, axes = plt.subplots(len(inputs), 1, figsize=(6.4, 2.0 * len(inputs)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     limit = U_max is not None and np.isfinite(U_max)
     for i, ax in enumerate(axes):
         for name, rec in records.items():
@@ -145,8 +147,8 @@ def voltage_figure(records, title="", U_max=None):
         if limit:
             for sgn in (1, -1):
                 ax.axhline(sgn * U_max, color="k", ls="--", lw=0.8,
-                           label=f"$\\pm U_{{max}}$ = {U_max:g} V" if (i, sgn) == (0, 1) else None)
-        ax.set_ylabel(f"$U_{'ABC'[i]}$ [V]")
+                           label=f"$\\pm U_{{max}}$ = {U_max:g} {unit}" if (i, sgn) == (0, 1) else None)
+        ax.set_ylabel(f"$U_{{{inputs[i]}}}$ [{unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
@@ -493,12 +495,15 @@ def tune_comparison_figure(rows, title=""):
 
     def color(label):
         lo = label.lower()
-        ctrl = "pid" if "pid" in lo else "arc"
+        ctrl = next((c for c in ("pid", "arc") if c in lo), None)
+        if ctrl is None:  # another registered controller: grey, light before tuning
+            return "0.35" if "tuned" in lo else "0.75"
         return palette[(ctrl, "tuned" if "tuned" in lo else "default")]
     colors = [color(lb) for lb in labels]
     for ax, (k, lab, logy) in zip(axes, keys):
         if k == "U_rms":
-            v = [np.sqrt(np.mean([m[f"U_{w}_rms"] ** 2 for w in "ABC"])) for _, m in rows]
+            v = [np.sqrt(np.mean([m[w] ** 2 for w in m if w.startswith("U_") and w.endswith("_rms") and w != "U_rms"]))
+                 for _, m in rows]
         else:
             v = [m[k] for _, m in rows]
         ax.bar(x, v, color=colors)
@@ -564,9 +569,10 @@ def compare_figure(runs, title=""):
         ap.plot(rec["q"][0, 0], rec["q"][0, 1], "o", color=c, ms=4)
         en = np.linalg.norm(rec["e"], axis=1)
         ae.semilogy(rec["t"], np.maximum(en, 1e-12), color=c, lw=1.2, label=label)
-        for i, ls in enumerate(("-", "--", ":")):
-            au.plot(rec["t"], rec["U"][:, i], color=c, ls=ls, lw=1.0,
-                    label=f"{label}: $U_{'ABC'[i]}$")
+        k = np.shape(rec["U"])[1]  # the omni robot's wheels A, B, C; another system's inputs 1..k
+        for i in range(k):
+            au.plot(rec["t"], rec["U"][:, i], color=c, ls=("-", "--", ":", "-.")[i % 4], lw=1.0,
+                    label=f"{label}: $U_{'ABC'[i] if k == 3 else i + 1}$")
         a = rec.get("alpha")
         if a is not None and np.size(a):
             a = np.asarray(a).reshape(len(rec["t"]), -1)
@@ -578,6 +584,8 @@ def compare_figure(runs, title=""):
         if any(xd.shape == d.shape and np.allclose(xd, d) for d in ideal_drawn):
             continue
         ideal_drawn.append(xd)
+        if xd.shape[1] < 2:  # a tracked output of one component (the carts): no path in the plane
+            continue
         ap.plot(xd[:, 0], xd[:, 1], color="k", ls="--", lw=1.0, zorder=5,
                 label="ideal" if len(ideal_drawn) == 1 else None)
     ap.set_xlabel("X [m]")
