@@ -312,6 +312,37 @@ def build_parser():
     p.add_argument("--devices", type=int, default=None, metavar="N",
                    help="CPU host devices to shard the --robust plants over, per process (default: one per core)")
 
+    p = sub.add_parser("front", help="Pareto front of two or three metrics over the gains (batched CMA-ES runs)")
+    _common(p)
+    _hardware(p)
+    p.add_argument("--objectives", required=True, metavar="METRIC,METRIC[,METRIC]",
+                   help="two or three metrics to minimise, e.g. e_ss_rms,U_rms or e_ss_rms,U_rms,U_tv "
+                   "(any float metric of `ukjax simulate`, or objective)")
+    p.add_argument("--params", default=None, metavar="NAME,NAME,...",
+                   help="comma-separated gains to search (default: all the controller's gains but alpha0)")
+    p.add_argument("--generations", type=int, default=32, metavar="N", help="CMA-ES generations")
+    p.add_argument("--runs", type=int, default=None, metavar="N",
+                   help="CMA-ES runs, one scalarisation each, evaluated as one batch (default 8; 10 for three "
+                   "objectives, rounded up to a lattice of the simplex)")
+    p.add_argument("--population", type=int, default=16, metavar="N", help="candidates per run and generation")
+    p.add_argument("--box", type=float, default=None, metavar="F",
+                   help="each gain within start/F .. start*F, as tune's (default e^3 = 20.1; > 1)")
+    p.add_argument("--points", type=int, default=12, metavar="N",
+                   help="front points written, spread along the front (the extremes kept)")
+    p.add_argument("--robust", type=int, default=None, metavar="N",
+                   help="minimise the mean metrics over N sampled plants (front.csv: nominal values, mean_* columns)")
+    p.add_argument("--noise-seeds", type=int, default=None, metavar="N",
+                   help="with measurement noise: the mean over N noise seeds (x the --robust plants)")
+    p.add_argument("--tuned", default=None, metavar="FILE.json",
+                   help="a `ukjax tune` gains file to mark on front.png (its gains, this run's plant and hardware)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of CMA-ES and the --robust plants")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for front.csv, points/, front.png, summary.json and run.json (created)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
+
     p = sub.add_parser("bounds", help="Theorem 1 as numbers (eqs. 20-21, 47-49), optionally checked by a rollout")
     _common(p, controller=False)
     p.add_argument("--d-bar", type=float, default=None, metavar="X", help="d_bar of eq. (49) (default 2R)")
@@ -338,6 +369,7 @@ COMMANDS = {
     "reproduce": ("ukjax.app.report", "run_reproduce_cmd"),
     "sweep": ("ukjax.app.sweep", "run"),
     "tune": ("ukjax.app.tune", "run"),
+    "front": ("ukjax.app.front", "run"),
     "bounds": ("ukjax.app.bounds", "run"),
     "bench": ("ukjax.bench.harness", "run"),
     "params": ("ukjax.app.params_cmd", "run"),

@@ -270,7 +270,11 @@ def run(runs, out, labels=None):
     compare has no --overwrite: a folder holding another run is refused with "use another --out".
 
     Raises: ValueError / OSError with a one-line message, before anything is written.
+    Front folders (`ukjax front`) are compared as fronts: every front on one plot (_run_fronts).
     """
+    from . import front as front_app
+    if any(os.path.isdir(r) and front_app.is_front_folder(r) for r in runs):
+        return _run_fronts(runs, out, labels)
     loaded = load_runs(runs, labels)
     _check_out(runs, out)
     files.check_writable(out)
@@ -286,6 +290,33 @@ def run(runs, out, labels=None):
             raise ValueError(msg[:cut] + "; use another --out, or an empty one") from None
         with folder.staging() as stage:
             write_files(stage, loaded)
+            folder.commit(stage)
+    print(f"wrote {os.path.join(out, 'compare.md')}")
+    return 0
+
+
+def _run_fronts(runs, out, labels=None):
+    """``ukjax compare FRONT_DIR FRONT_DIR ... --out DIR``: the fronts on one plot (compare.png),
+    compare.csv and compare.md (app/front.py's compare_fronts), in a locked, staged folder."""
+    from . import front as front_app
+    bad = [r for r in runs if not (os.path.isdir(r) and front_app.is_front_folder(r))]
+    if bad:
+        raise ValueError(f"{bad[0]} is not a `ukjax front` folder: compare fronts with fronts only")
+    if labels is not None:
+        labels = [s.strip() for s in labels.split(",")] if isinstance(labels, str) else list(labels)
+        if len(labels) != len(runs) or not all(labels) or len(set(labels)) != len(labels):
+            raise ValueError(f"--labels needs {len(runs)} distinct non-empty names, got {len(labels)}")
+    else:
+        labels = [os.path.basename(os.path.normpath(f)) or f for f in runs]
+        labels = [f"{lb}#{i + 1}" if labels.count(lb) > 1 else lb for i, lb in enumerate(labels)]
+    for r in runs:
+        front_app.load_front(r)  # unreadable fronts: one line, before the folder is touched
+    _check_out(runs, out)
+    files.check_writable(out)
+    fp = _inputs_fingerprint(runs, labels)
+    with files.locked_output(out, "compare", fp, other="other runs or labels") as folder:
+        with folder.staging() as stage:
+            front_app.compare_fronts(runs, labels, stage)
             folder.commit(stage)
     print(f"wrote {os.path.join(out, 'compare.md')}")
     return 0

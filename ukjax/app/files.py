@@ -216,6 +216,8 @@ KNOWN_OUTPUTS = {
     "tune": ("history.csv", "run.json", "gains.json", "summary.json", "loss.png", "compare.png",
              "compare.csv", "compare.md", "comparison.md", "comparison.png"),
     "compare": ("compare.png", "compare.csv", "compare.md"),
+    "front": ("front.csv", "front.png", "summary.json", "run.json", "points/"),
+    "points": (r"p\d+\.json",),  # inside a front's points/
 }
 #: a temporary file of atomic_path: "." + the final name + "." + 8 hex digits + ".tmp" + suffix
 TEMP_RE = re.compile(r"\.(?P<base>.+)\.[0-9a-f]{8}\.tmp(?:\.[A-Za-z0-9]+)?")
@@ -317,7 +319,7 @@ def _remove_owned(folder: str, outputs=()) -> None:
             if name.startswith(STAGING_PREFIX):
                 shutil.rmtree(path, ignore_errors=True)
                 continue
-            sub_outputs = KNOWN_OUTPUTS["chunks"] if name == "chunks" else ()
+            sub_outputs = KNOWN_OUTPUTS[name] if name in ("chunks", "points") else ()
             _remove_owned(path, sub_outputs)
             for f in (MARK_NAME, LOCK_NAME):
                 with contextlib.suppress(FileNotFoundError):

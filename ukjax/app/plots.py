@@ -608,3 +608,47 @@ def compare_figure(runs, title=""):
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+# --- Pareto fronts (ukjax front, issue 32) ---
+
+def front_figure(fronts, objectives, marks=(), title=""):
+    """Fronts in objective space (front.png; compare.png of front folders). fronts: [(label,
+    values (n, M), point ids, knee id or None)]; marks: [(label, values (M,), position)] (reference
+    gain sets: default, paper's, tune's). Two objectives: one panel; three: the three pairs.
+    An axis is logarithmic when its values are positive and span more than a factor 10."""
+    M = len(objectives)
+    pairs = [(0, 1)] if M == 2 else [(0, 1), (0, 2), (1, 2)]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(6.4 if M == 2 else 14.0, 4.6), squeeze=False)
+    colours = ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown"]
+    symbols = ["s", "D", "^", "v", "P", "X"]
+    every = [np.asarray(v, float).reshape(-1, M) for _, v, _, _ in fronts] + \
+            [np.asarray(v, float).reshape(1, M) for _, v, _ in marks]
+    allv = np.concatenate(every) if every else np.zeros((0, M))
+    for ax, (a, b) in zip(axes[0], pairs):
+        for k, (label, v, ids, knee) in enumerate(fronts):
+            v = np.asarray(v, float).reshape(-1, M)
+            c = colours[k % len(colours)]
+            o = np.argsort(v[:, a], kind="stable")
+            ax.plot(v[o, a], v[o, b], "-o" if M == 2 else "o", color=c, ms=4, lw=1.0, label=f"{label} ({len(v)} points)")
+            if knee in list(ids):
+                i = list(ids).index(knee)
+                ax.plot(v[i, a], v[i, b], "*", color=c, mec="k", ms=14, zorder=6, label=f"knee {knee}")
+            if len(fronts) == 1 and len(v) <= 24:
+                for pid, x, y in zip(ids, v[:, a], v[:, b]):
+                    ax.annotate(pid, (x, y), textcoords="offset points", xytext=(4, 3), fontsize=6, color="0.3")
+        for k, (label, v, pos) in enumerate(marks):
+            v = np.asarray(v, float)
+            ax.plot(v[a], v[b], symbols[k % len(symbols)], color="k", mfc="none" if pos == "excluded" else "0.6",
+                    ms=8, zorder=7, label=f"{label}: {pos}")
+        for axis, j in ((ax.set_xscale, a), (ax.set_yscale, b)):
+            col = allv[:, j][np.isfinite(allv[:, j])]
+            if col.size and np.all(col > 0) and col.max() / col.min() > 10:
+                axis("log")
+        ax.set_xlabel(objectives[a])
+        ax.set_ylabel(objectives[b])
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(title or "Pareto front", fontsize=10)
+    fig.tight_layout()
+    return fig
