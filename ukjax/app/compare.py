@@ -272,7 +272,7 @@ def run(runs, out, labels=None):
     Raises: ValueError / OSError with a one-line message, before anything is written.
     Front folders (`ukjax front`) are compared as fronts: every front on one plot (_run_fronts).
     """
-    from . import front as front_app
+    from . import front_compare as front_app
     if any(os.path.isdir(r) and front_app.is_front_folder(r) for r in runs):
         return _run_fronts(runs, out, labels)
     loaded = load_runs(runs, labels)
@@ -298,7 +298,7 @@ def run(runs, out, labels=None):
 def _run_fronts(runs, out, labels=None):
     """``ukjax compare FRONT_DIR FRONT_DIR ... --out DIR``: the fronts on one plot (compare.png),
     compare.csv and compare.md (app/front.py's compare_fronts), in a locked, staged folder."""
-    from . import front as front_app
+    from . import front_compare as front_app
     bad = [r for r in runs if not (os.path.isdir(r) and front_app.is_front_folder(r))]
     if bad:
         raise ValueError(f"{bad[0]} is not a `ukjax front` folder: compare fronts with fronts only")

@@ -1,22 +1,18 @@
 """The ``front`` command: flags -> ukjax.front.front_and_evaluate -> front.csv, points/<id>.json,
-front.png, summary.json, run.json (issue 32); and the front comparison of ``ukjax compare``
-(front folders drawn on one plot: compare_fronts)."""
+front.png, summary.json, run.json (issue 32). ``ukjax compare`` of front folders: front_compare.py."""
 from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 import sys
-
-import numpy as np
 
 from .. import front as core
 from .. import tune as tune_core
 from ..params import default_params
 from ..sim import Config, check_run
-from . import common, files, messages
+from . import files, messages
 from .common import resolve_hardware, resolve_run
 from .report import hardware_dict
 
@@ -26,8 +22,6 @@ POINTS_DIR = "points"
 FLAGS = {"objectives": "--objectives", "generations": "--generations", "runs": "--runs",
          "population": "--population", "box": "--box", "points": "--points", "n_plants": "--robust",
          "noise_seeds": "--noise-seeds", "names": "--params", "reference": "--reference"}
-#: the files of a front folder (ukjax compare tells one by these)
-FRONT_FILES = ("front.csv", "summary.json", "run.json")
 
 
 def _flagged(err: tune_core.SettingError) -> ValueError:
@@ -186,6 +180,13 @@ def front_csv(rep, objectives) -> str:
     return buf.getvalue()
 
 
+def _with_unit(name: str) -> str:
+    """'e_ss_rms [m]' (the units of sweep.UNITS); a name without one stays as it is."""
+    from ..sweep import UNITS
+    unit = UNITS.get(name)
+    return f"{name} [{unit.replace('$^2$', '^2')}]" if unit and unit != "-" else name
+
+
 def _write_outputs(stage, out, rep, cfg, job, marks, x32) -> dict:
     from . import plots
     from .tune import gains_file
@@ -244,7 +245,6 @@ def _write_outputs(stage, out, rep, cfg, job, marks, x32) -> dict:
     what = (f"{cfg.controller.upper()} on the {cfg.trajectory_name}"
             + (f", U_max {float(rep.base.U_max):g} V" if math.isfinite(float(rep.base.U_max)) else "")
             + (f", Tc {1e3 * cfg.control_period:g} ms, delay {cfg.delay}" if cfg.sampled else ""))
-    from .compare import _with_unit
     fig = plots.front_figure([(what, rep.values, ids, knee)], [_with_unit(o) for o in objectives],
                              marks=[(m["label"], [m["values"][o] for o in objectives], m["position"]) for m in placed],
                              title=f"Pareto front: {what} ({n} points)")
@@ -268,73 +268,3 @@ def _report(out, rep, summary, cfg) -> None:
     if n < core.MIN_POINTS:
         messages.warn(CMD, f"only {n} non-dominated feasible point{'s' if n != 1 else ''} (asked for at least "
                            f"{core.MIN_POINTS}); try more --generations or a larger --box")
-
-
-# --- ukjax compare of front folders ---
-
-def is_front_folder(folder: str) -> bool:
-    """Whether a folder holds a `ukjax front` run (front.csv, summary.json, run.json of command front)."""
-    if not all(os.path.isfile(os.path.join(folder, f)) for f in FRONT_FILES):
-        return False
-    try:
-        with open(os.path.join(folder, "run.json"), encoding="utf-8") as f:
-            return json.load(f).get("command") == CMD
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def load_front(folder: str) -> dict:
-    """A front folder's objectives, points' values (nominal) and ids, knee, run settings."""
-    try:
-        with open(os.path.join(folder, "summary.json"), encoding="utf-8") as f:
-            s = json.load(f)
-        with open(os.path.join(folder, "run.json"), encoding="utf-8") as f:
-            r = json.load(f)
-        with open(os.path.join(folder, "front.csv"), encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-        objs = list(s["objectives"])
-        vals = np.asarray([[float(row[o]) for o in objs] for row in rows], float).reshape(-1, len(objs))
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"cannot read the front in {folder}: {messages.one_line(err)}") from None
-    return {"objectives": objs, "values": vals, "ids": [row["point"] for row in rows], "knee": s.get("knee"),
-            "summary": s, "run": r}
-
-
-def compare_fronts(folders, labels, out) -> None:
-    """compare.png (every front on one plot), compare.csv (label, point, objectives) and
-    compare.md (hypervolume against one shared reference, knees) of front folders, into out."""
-    from . import plots
-    fronts = [load_front(f) for f in folders]
-    objs = fronts[0]["objectives"]
-    for f, fr in zip(folders, fronts):
-        if fr["objectives"] != objs:
-            raise ValueError(f"{f} is a front of {','.join(fr['objectives'])}, {folders[0]} of {','.join(objs)}: "
-                             "compare draws fronts of the same objectives")
-    allv = np.concatenate([fr["values"] for fr in fronts if len(fr["values"])] or [np.zeros((0, len(objs)))])
-    ref = core.REF_MARGIN * allv.max(axis=0) if len(allv) else np.full(len(objs), np.nan)
-    from .compare import _with_unit
-    fig = plots.front_figure([(lb, fr["values"], fr["ids"], fr["knee"]) for lb, fr in zip(labels, fronts)],
-                             [_with_unit(o) for o in objs],
-                             title="ukjax compare: " + ", ".join(labels))
-    files.save_figure(fig, os.path.join(out, "compare.png"))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["run", "point", *objs])
-    for lb, fr in zip(labels, fronts):
-        for pid, v in zip(fr["ids"], fr["values"]):
-            w.writerow([lb, pid, *(repr(float(x)) for x in v)])
-    files.write_text(os.path.join(out, "compare.csv"), buf.getvalue())
-    lines = ["# Front comparison (`ukjax compare`)", "",
-             f"Hypervolume against one reference for all: {core.REF_MARGIN:g} x the largest value of each objective "
-             "over every front's points (" + ", ".join(f"{o} {v:.4g}" for o, v in zip(objs, ref)) + ").", "",
-             "| run | controller | points | hypervolume (shared reference) | knee | " + " | ".join(f"knee {o}" for o in objs)
-             + " |", "|---|---|---|---|---|" + "---|" * len(objs)]
-    for lb, fr in zip(labels, fronts):
-        hv = core.hypervolume(fr["values"], ref) if len(fr["values"]) else 0.0
-        k = fr["ids"].index(fr["knee"]) if fr["knee"] in fr["ids"] else None
-        kv = [f"{fr['values'][k][i]:.4g}" if k is not None else "-" for i in range(len(objs))]
-        lines.append(f"| {lb} | {fr['run'].get('controller', '-')} | {len(fr['values'])} | {hv:.4g} | "
-                     f"{fr['knee'] or '-'} | " + " | ".join(kv) + " |")
-    lines += ["", "![fronts](compare.png)", ""]
-    files.write_text(os.path.join(out, "compare.md"), "\n".join(lines))
-
