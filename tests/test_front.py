@@ -74,7 +74,8 @@ def test_hypervolume_exact_in_two_and_three_objectives():
 def test_weights_thin_and_knee():
     for M, K in ((2, 8), (3, 10), (2, 3)):
         w = F.scalarisation_weights(M, K)
-        assert w.shape == (K, M) and np.all(w > 0) and np.allclose(w.sum(axis=1), 1.0)
+        assert w.shape == (K, M) and np.all(w >= 0) and np.allclose(w.sum(axis=1), 1.0)
+        assert np.any(np.all(w == np.eye(M)[0], axis=1))  # a run of the first objective alone
         assert len(np.unique(w, axis=0)) == K
     # a front on y = 1/x: thinning keeps both extremes and the number asked for
     x = np.geomspace(1e-3, 1.0, 50)

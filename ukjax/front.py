@@ -51,6 +51,9 @@ POPULATION = 16         # candidates per run and generation
 GENERATIONS = 32        # default: 8 x 16 x 32 = 4096 rollouts for two objectives
 POINTS = 12             # front points written by default (at least 8)
 MIN_POINTS = 8          # fewer non-dominated feasible candidates than this: the caller warns
+EXPLORE = 1             # generations sampling the box uniformly before the runs start from their best
+AUGMENT = 0.05          # the augmented Chebyshev scalarisation's sum term
+SPAN_MIN = 1e-6         # the least span of an objective's log in the scalarisation
 FLOOR = 1e-12           # log(max(f, FLOOR)): a metric that is 0 (sat_frac) stays finite
 INFEASIBLE = 1e3        # fitness of an infeasible candidate: INFEASIBLE + its violation
 DIVERGED = 100.0        # the violation of a diverged rollout (or one with a non-finite objective)
@@ -104,16 +107,17 @@ def check_settings(generations: int, runs: Optional[int], population: int, box: 
 
 
 def scalarisation_weights(n_obj: int, runs: Optional[int] = None) -> np.ndarray:
-    """(K, n_obj) weights, each row positive and summing to 1: the interior lattice
-    (a + 1/n_obj) / (H + 1) over the compositions a of H into n_obj parts. Two objectives: K = runs
-    (H = runs - 1; default RUNS[2]); three: the smallest lattice with at least ``runs`` rows
-    (H = 3 gives 10, RUNS[3])."""
+    """(K, n_obj) weights, each row >= 0 and summing to 1: the simplex lattice a / H over the
+    compositions a of H into n_obj parts, its corners included (a run of one objective alone:
+    the augmentation term keeps its result Pareto-optimal). Two objectives: K = runs (H = runs -
+    1; default RUNS[2]); three: the smallest lattice with at least ``runs`` rows (H = 3 gives 10,
+    RUNS[3])."""
     runs = RUNS[n_obj] if runs is None else int(runs)
     H = 0
     while math.comb(H + n_obj - 1, n_obj - 1) < runs:
         H += 1
     rows = [a for a in itertools.product(range(H + 1), repeat=n_obj) if sum(a) == H]
-    w = (np.asarray(rows, float) + 1.0 / n_obj) / (H + 1)
+    w = np.asarray(rows, float) / max(H, 1)
     return w[np.lexsort(w.T[::-1])]
 
 
@@ -193,12 +197,12 @@ def _search_program(cfg: Config, names: tuple, objectives: tuple, batched: bool,
     es, params = tune._cma_es(population, n, tune.CMA_SIGMA * half)
     values = candidate_values(cfg, names, objectives, batched)
 
-    def init(key):
+    def init(key, means):
         keys = jax.random.split(key, K)
-        states = jax.vmap(lambda k: es.init(k, jnp.zeros(n, jnp.result_type(float)), params))(keys)
+        states = jax.vmap(lambda k, m: es.init(k, m, params))(keys, means)
         return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), states)
 
-    def generation(states, key, u0, data):
+    def generation(states, key, u0, data, lo, span, explore):
         k_ask, k_tell = jax.random.split(key)
         # the runs' states stay whole on every device (replicated, as tune's CMA-ES): only the
         # rollouts are spread over the devices; the states come back as they went in, so every
@@ -209,18 +213,57 @@ def _search_program(cfg: Config, names: tuple, objectives: tuple, batched: bool,
             from jax.sharding import NamedSharding, PartitionSpec
             rep = NamedSharding(mesh, PartitionSpec())
             whole = lambda x: jax.tree.map(lambda v: jax.lax.with_sharding_constraint(v, rep), x)  # noqa: E731
-        z, states = whole(jax.vmap(lambda k, s: es.ask(k, s, params))(jax.random.split(k_ask, K), states))
+        z, asked = whole(jax.vmap(lambda k, s: es.ask(k, s, params))(jax.random.split(k_ask, K), states))
+        # an exploring generation samples the whole box uniformly (as NSGA-II starts) and tells
+        # no run: the runs then start afresh from its best candidates (search)
+        z = jnp.where(explore, jax.random.uniform(k_ask, z.shape, z.dtype, -half, half), z)
         zc = jnp.clip(z, -half, half)
         vals, viol = whole(values(jnp.exp(u0 + zc).reshape(K * population, n), data))
         vals, viol = vals.reshape(K, population, -1), viol.reshape(K, population)
-        s = jnp.einsum("km,kpm->kp", W, jnp.log(jnp.maximum(vals, FLOOR)))
+        # augmented Chebyshev on the objectives' logs scaled by the archive's front so far
+        u = (jnp.log(jnp.maximum(vals, FLOOR)) - lo) / span            # (K, P, M)
+        s = jnp.max(W[:, None, :] * u, axis=2) + AUGMENT * jnp.sum(u, axis=2)
         fit = jnp.where(viol > 0, INFEASIBLE + viol, s) + jnp.sum((z - zc) ** 2, axis=2)
         fit = jnp.where(jnp.isfinite(fit), fit, INFEASIBLE + DIVERGED)
-        states, _ = jax.vmap(lambda k, zz, f, st: es.tell(k, zz, f, st, params))(
-            jax.random.split(k_tell, K), z, fit, states)
+        told, _ = jax.vmap(lambda k, zz, f, st: es.tell(k, zz, f, st, params))(
+            jax.random.split(k_tell, K), z, fit, asked)
+        states = jax.tree.map(lambda a, b: jnp.where(explore, a, b), states, told)
         return whole((states, zc, vals, viol))
 
     return xla.jit(init), xla.jit(generation)
+
+
+def _best_for_runs(w, vals, viol, z, lo, span) -> np.ndarray:
+    """(K, P) the log-gain offsets z of the candidates best for each run's scalarisation (the
+    generation's, in NumPy), among the feasible ones; the start (0) for every run when none is."""
+    ok = (viol <= 0) & np.all(np.isfinite(vals), axis=1)
+    if not ok.any():
+        return np.zeros((w.shape[0], z.shape[1]))
+    u = (np.log(np.maximum(vals[ok], FLOOR)) - lo) / span
+    s = (w[:, None, :] * u[None]).max(axis=2) + AUGMENT * u.sum(axis=1)[None]
+    return z[ok][np.argmin(s, axis=1)]
+
+
+def _update_front(front_lv: Optional[np.ndarray], vals: np.ndarray, viol: np.ndarray) -> Optional[np.ndarray]:
+    """The non-dominated logs of the feasible candidates so far, given those of the generations
+    before (front_lv, None: none yet) and a generation's values and violations."""
+    v = vals[(viol <= 0) & np.all(np.isfinite(vals), axis=1)]
+    if not len(v):
+        return front_lv
+    lv = np.log(np.maximum(v, FLOOR))
+    lv = lv if front_lv is None else np.concatenate([front_lv, lv])
+    return lv[nondominated(lv)]
+
+
+def _scaling(front_lv: Optional[np.ndarray], M: int) -> tuple:
+    """(lo, span) of the scalarisations for the next generation: each objective's log from its
+    least value over the feasible candidates so far (lo: the front's least) to its largest over
+    their non-dominated set (lo + span), span at least SPAN_MIN; (0, 1) before any is feasible
+    (the ranking is then the violations' alone)."""
+    if front_lv is None:
+        return np.zeros(M), np.ones(M)
+    lo = front_lv.min(axis=0)
+    return lo, np.maximum(front_lv.max(axis=0) - lo, SPAN_MIN)
 
 
 class Archive(NamedTuple):
@@ -236,7 +279,7 @@ class Archive(NamedTuple):
 def search(cfg: Config, base: Params, names: Sequence[str], objectives: Sequence[str],
            generations: int = GENERATIONS, runs: Optional[int] = None, population: int = POPULATION,
            box: float = tune.BOX, plants: Optional[Params] = None, seed: int = 0,
-           progress: Optional[Callable[[int, int], None]] = None) -> Archive:
+           progress: Optional[Callable[[int, int], None]] = None, explore: int = EXPLORE) -> Archive:
     """Run the K CMA-ES runs for ``generations`` and return every candidate (Archive).
 
     The runs start at base's gains (z = 0) with step size CMA_SIGMA log(box), as tune's CMA-ES;
@@ -255,23 +298,39 @@ def search(cfg: Config, base: Params, names: Sequence[str], objectives: Sequence
     init, generation = _search_program(cfg, names, objectives, batched, tuple(map(tuple, w.tolist())),
                                        int(population), half)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 5)
-    states = init(jax.random.fold_in(key, 0))
     mesh = tune._batch_mesh(w.shape[0] * population * (int(plants.dm.shape[0]) if batched else 1))
-    if mesh is not None:  # as the generations return it: one compiled program for them all
-        from jax.sharding import NamedSharding, PartitionSpec
-        states = jax.device_put(states, NamedSharding(mesh, PartitionSpec()))
+    dtype = jnp.result_type(float)
+
+    def start(means, k):
+        st = init(jax.random.fold_in(key, k), jnp.asarray(means, dtype))
+        if mesh is not None:  # as the generations return it: one compiled program for them all
+            from jax.sharding import NamedSharding, PartitionSpec
+            st = jax.device_put(st, NamedSharding(mesh, PartitionSpec()))
+        return st
+
+    n_explore = explore if generations > explore else 0
+    states = start(np.zeros((w.shape[0], len(names))), 0)
     u0 = jnp.log(jnp.asarray([float(getattr(base, n)) for n in names], jnp.result_type(float)))
     u0_np = np.asarray(u0)
     th, va, vi, gen, run = [], [], [], [], []
+    M = len(objectives)
+    front_lv = None
     n_ok = 0
     t0 = time.perf_counter()
     for g in range(1, generations + 1):
-        states, zc, vals, viol = generation(states, jax.random.fold_in(key, g), u0, data)
+        lo, span = _scaling(front_lv, M)
+        if g == n_explore + 1 and n_explore:  # each run from the explored candidate best for it
+            states = start(_best_for_runs(w, np.concatenate(va), np.concatenate(vi),
+                                          np.log(np.concatenate(th)) - u0_np, lo, span), g)
+        states, zc, vals, viol = generation(states, jax.random.fold_in(key, g), u0, data,
+                                            jnp.asarray(lo, dtype), jnp.asarray(span, dtype),
+                                            jnp.asarray(g <= n_explore))
         zc, vals, viol = (np.asarray(tune._gather(x), float) for x in (zc, vals, viol))
         K, P = viol.shape
         th.append(np.exp(u0_np + zc.reshape(K * P, -1)))
         va.append(vals.reshape(K * P, -1))
         vi.append(viol.reshape(-1))
+        front_lv = _update_front(front_lv, va[-1], vi[-1])
         gen.append(np.full(K * P, g))
         run.append(np.repeat(np.arange(K), P))
         n_ok += int(np.sum(viol <= 0))
