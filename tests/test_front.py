@@ -248,3 +248,22 @@ def test_three_objectives_and_compare_of_arc_and_pid_fronts(arc_front, tmp_path,
     # a front and a simulate folder are not compared
     rc = cli.main(["compare", arc_front, three, "--out", str(tmp_path / "mixed")])
     assert rc == 2 and "same objectives" in capsys.readouterr().err
+
+
+def test_robust_front_has_mean_columns_and_nominal_ranks(tmp_path):
+    """--robust 2 --noise-seeds 2 (with noise): the runs minimise the mean over 2 plants x 2 seeds;
+    front.csv keeps the nominal run's values under the metrics' names, the means in mean_*
+    columns (the mean_* pair non-dominated among the points: the front is chosen by them), and
+    rank is each point's Pareto rank in the nominal columns (recomputed here with NumPy)."""
+    out = str(tmp_path / "robust")
+    assert cli.main(["front", "--objectives", "e_ss_rms,U_rms", *HW, "--set", "noise_q=1e-4", "--robust", "2",
+                     "--noise-seeds", "2", "--generations", "2", "--population", "4", "--points", "6",
+                     "--out", out]) == 0
+    rows = _rows(out)
+    assert rows and {"mean_e_ss_rms", "mean_U_rms", "mean_chattering", "mean_lost"} <= set(rows[0])
+    mean = np.array([[float(r["mean_e_ss_rms"]), float(r["mean_U_rms"])] for r in rows])
+    assert np.all(_brute_nondominated(mean))
+    nominal = np.array([[float(r["e_ss_rms"]), float(r["U_rms"])] for r in rows])
+    np.testing.assert_array_equal([int(r["rank"]) for r in rows], F.pareto_ranks(nominal))
+    s = _load(out, "summary.json")
+    assert s["search"]["rollouts_per_candidate"] == 4 and s["search"]["rollouts"] == 8 * 4 * 2 * 4
