@@ -267,3 +267,23 @@ def test_robust_front_has_mean_columns_and_nominal_ranks(tmp_path):
     np.testing.assert_array_equal([int(r["rank"]) for r in rows], F.pareto_ranks(nominal))
     s = _load(out, "summary.json")
     assert s["search"]["rollouts_per_candidate"] == 4 and s["search"]["rollouts"] == 8 * 4 * 2 * 4
+
+
+def test_overwrite_replaces_the_point_files_and_keeps_foreign_ones(arc_front, tmp_path):
+    """--overwrite of a front folder by another run: the old points/pNN.json are gone, the new
+    ones there, and a file the user put in points/ stays."""
+    import shutil
+    out = str(tmp_path / "copy")
+    shutil.copytree(arc_front, out)
+    note = os.path.join(out, "points", "notes.txt")
+    with open(note, "w") as f:
+        f.write("mine")
+    args = ["front", "--objectives", "e_ss_rms,U_rms", *HW, "--generations", "2", "--population", "4",
+            "--points", "3", "--seed", "9", "--out", out]
+    assert cli.main(args) == 2  # another run's folder: refused without --overwrite
+    assert cli.main(args + ["--overwrite"]) == 0
+    ids = [r["point"] for r in _rows(out)]
+    assert sorted(os.listdir(os.path.join(out, "points"))) == sorted([i + ".json" for i in ids] + ["notes.txt"])
+    assert open(note).read() == "mine"
+    for i in ids:
+        assert _load(os.path.join(out, "points"), i + ".json")["params"]

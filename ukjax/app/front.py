@@ -6,6 +6,7 @@ import csv
 import io
 import math
 import os
+import re
 import sys
 
 from .. import front as core
@@ -18,6 +19,7 @@ from .report import hardware_dict
 
 CMD = "front"
 POINTS_DIR = "points"
+POINT_RE = re.compile(files.KNOWN_OUTPUTS["points"][0])  # points/pNN.json
 #: the flag of each front_and_evaluate argument, for core messages (SettingError)
 FLAGS = {"objectives": "--objectives", "generations": "--generations", "runs": "--runs",
          "population": "--population", "box": "--box", "points": "--points", "n_plants": "--robust",
@@ -59,13 +61,32 @@ def run(out, objectives=None, trajectory="circle", controller=None, gains=None, 
         marks = _marks(cfg, base, job, rep)
         with folder.staging() as stage:
             summary = _write_outputs(stage, out, rep, cfg, job, marks, x32)
-            with folder.staging() as trash:  # a rerun's old points/ (a folder is not renamed over)
-                old = os.path.join(out, POINTS_DIR)
-                if os.path.isdir(old) and not os.path.islink(old):
-                    os.replace(old, os.path.join(trash, POINTS_DIR))
-                folder.commit(stage)
+            with folder.staging() as trash:
+                extra = _old_points_aside(out, stage, trash)
+                folder.commit(stage, extra=extra)
     _report(out, rep, summary, cfg)
     return None
+
+
+def _old_points_aside(out: str, stage: str, trash: str) -> list:
+    """Before the staged files move into place: the point files of the folder's previous run of
+    this command (points/pNN.json, ukjax's) go to ``trash``. An emptied points/ is removed, so the
+    staged one is renamed into place; one that still holds other files (not ukjax's, kept) gets
+    the new point files moved into it instead. Returns commit's extra names."""
+    old = os.path.join(out, POINTS_DIR)
+    if not os.path.isdir(old) or os.path.islink(old):
+        return []
+    for name in os.listdir(old):
+        if POINT_RE.fullmatch(name) and os.path.isfile(os.path.join(old, name)):
+            os.replace(os.path.join(old, name), os.path.join(trash, name))
+    if not os.listdir(old):
+        os.rmdir(old)
+        return []
+    new = os.path.join(stage, POINTS_DIR)
+    for name in sorted(os.listdir(new)):
+        os.replace(os.path.join(new, name), os.path.join(old, name))
+    os.rmdir(new)
+    return [POINTS_DIR]
 
 
 class _Bar:
