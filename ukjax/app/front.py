@@ -64,7 +64,7 @@ def run(out, objectives=None, trajectory="circle", controller=None, gains=None, 
             with folder.staging() as trash:
                 extra = _old_points_aside(out, stage, trash)
                 folder.commit(stage, extra=extra)
-    _report(out, rep, summary, cfg)
+    _report(out, rep, summary, cfg, points)
     return None
 
 
@@ -273,7 +273,7 @@ def _write_outputs(stage, out, rep, cfg, job, marks, x32) -> dict:
     return summary
 
 
-def _report(out, rep, summary, cfg) -> None:
+def _report(out, rep, summary, cfg, points=core.POINTS) -> None:
     objs = rep.objectives
     n = summary["points"]
     if n:
@@ -286,6 +286,7 @@ def _report(out, rep, summary, cfg) -> None:
     else:
         print(f"front: no feasible candidate (all {len(rep.archive.violation)} chattered, were lost or diverged); "
               f"wrote {os.path.join(out, 'front.csv')}")
-    if n < core.MIN_POINTS:
-        messages.warn(CMD, f"only {n} non-dominated feasible point{'s' if n != 1 else ''} (asked for at least "
-                           f"{core.MIN_POINTS}); try more --generations or a larger --box")
+    want = min(points, core.MIN_POINTS)
+    if n < want:
+        messages.warn(CMD, f"only {n} non-dominated feasible point{'s' if n != 1 else ''} found (asked for "
+                           f"{points}); try more --generations or a larger --box")
