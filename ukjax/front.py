@@ -6,13 +6,16 @@ their candidates, runs the K x population (x plants x noise seeds) rollouts in o
 every run its fitness. The search space is tune's: z = log(gains) - log(start), within +-log(box)
 (candidates outside are evaluated at their clip onto the box and penalised by |z - clip(z)|^2).
 
-Run k minimises the weighted sum of the logarithms of the objectives,
-    s_k = sum_i w_ki log(max(f_i, FLOOR)),
-a scale-free scalarisation (a metric's unit or reference value shifts s_k by a constant); the
-weights are an interior lattice of the simplex (``scalarisation_weights``). A candidate that
-chatters, is lost or diverges (on any of its rollouts) is infeasible: its fitness is INFEASIBLE
-plus how far it is from feasible (the log of the chattering or lost ratio, metrics.py's flags
-read as ratios), so that a search that starts where every candidate chatters is led out.
+Run k minimises an augmented Chebyshev scalarisation of the objectives' logs,
+    s_k = max_i w_ki u_i + AUGMENT sum_i u_i,   u_i = (log max(f_i, FLOOR) - lo_i) / span_i,
+where lo_i .. lo_i + span_i is objective i's log range over the non-dominated feasible candidates
+found so far (updated every generation; a unit or reference value of a metric changes nothing),
+and the weights are the simplex lattice, corners included (``scalarisation_weights``). The first
+generation (EXPLORE) samples the box uniformly, as NSGA-II starts; each run then starts from the
+explored candidate best for its scalarisation. A candidate that chatters, is lost or diverges
+(on any of its rollouts) is infeasible: its fitness is INFEASIBLE plus how far it is from
+feasible (the log of the chattering or lost ratio, metrics.py's flags read as ratios), so that a
+search that starts where every candidate chatters is led out.
 
 Every candidate evaluated is kept (the archive). The front is the non-dominated set of the
 feasible candidates (``nondominated``, a NumPy check), thinned to ``points`` by crowding
@@ -183,11 +186,6 @@ def candidate_values(cfg: Config, names: Sequence[str], objectives: Sequence[str
 
 
 @functools.lru_cache(maxsize=8)
-def _values_program(cfg: Config, names: tuple, objectives: tuple, batched: bool):
-    return xla.jit(candidate_values(cfg, names, objectives, batched))
-
-
-@functools.lru_cache(maxsize=8)
 def _search_program(cfg: Config, names: tuple, objectives: tuple, batched: bool, weights: tuple,
                     population: int, half: float):
     """(init(key), generation(states, key, u0, data)) of K CMA-ES runs at once (K = len(weights)):
@@ -197,9 +195,10 @@ def _search_program(cfg: Config, names: tuple, objectives: tuple, batched: bool,
     es, params = tune._cma_es(population, n, tune.CMA_SIGMA * half)
     values = candidate_values(cfg, names, objectives, batched)
 
-    def init(key, means):
+    def init(key, means, std):
         keys = jax.random.split(key, K)
-        states = jax.vmap(lambda k, m: es.init(k, m, params))(keys, means)
+        p0 = params.replace(std_init=jnp.asarray(std, jnp.result_type(float)))
+        states = jax.vmap(lambda k, m: es.init(k, m, p0))(keys, means)
         return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), states)
 
     def generation(states, key, u0, data, lo, span, explore):
@@ -282,8 +281,10 @@ def search(cfg: Config, base: Params, names: Sequence[str], objectives: Sequence
            progress: Optional[Callable[[int, int], None]] = None, explore: int = EXPLORE) -> Archive:
     """Run the K CMA-ES runs for ``generations`` and return every candidate (Archive).
 
-    The runs start at base's gains (z = 0) with step size CMA_SIGMA log(box), as tune's CMA-ES;
-    PRNGKey(seed) folded with 5 drives them. plants: None (the nominal plant) or a batch (tune's
+    The first ``explore`` generations (when generations > explore) sample the box uniformly and
+    tell no run; every run then starts from the candidate best for its scalarisation (without
+    exploration, or with no feasible candidate, from base's gains, z = 0), with step size
+    CMA_SIGMA log(box) as tune's CMA-ES. PRNGKey(seed) folded with 5 drives them. plants: None (the nominal plant) or a batch (tune's
     sample_plants / with_noise_seeds), whose mean objectives the runs minimise. progress:
     callback(generation, feasible candidates so far).
     """
@@ -301,15 +302,16 @@ def search(cfg: Config, base: Params, names: Sequence[str], objectives: Sequence
     mesh = tune._batch_mesh(w.shape[0] * population * (int(plants.dm.shape[0]) if batched else 1))
     dtype = jnp.result_type(float)
 
-    def start(means, k):
-        st = init(jax.random.fold_in(key, k), jnp.asarray(means, dtype))
+    def start(means, k, std):
+        st = init(jax.random.fold_in(key, k), jnp.asarray(means, dtype), jnp.asarray(std, dtype))
         if mesh is not None:  # as the generations return it: one compiled program for them all
             from jax.sharding import NamedSharding, PartitionSpec
             st = jax.device_put(st, NamedSharding(mesh, PartitionSpec()))
         return st
 
     n_explore = explore if generations > explore else 0
-    states = start(np.zeros((w.shape[0], len(names))), 0)
+    sigma = tune.CMA_SIGMA * half
+    states = start(np.zeros((w.shape[0], len(names))), 0, sigma)
     u0 = jnp.log(jnp.asarray([float(getattr(base, n)) for n in names], jnp.result_type(float)))
     u0_np = np.asarray(u0)
     th, va, vi, gen, run = [], [], [], [], []
@@ -321,7 +323,7 @@ def search(cfg: Config, base: Params, names: Sequence[str], objectives: Sequence
         lo, span = _scaling(front_lv, M)
         if g == n_explore + 1 and n_explore:  # each run from the explored candidate best for it
             states = start(_best_for_runs(w, np.concatenate(va), np.concatenate(vi),
-                                          np.log(np.concatenate(th)) - u0_np, lo, span), g)
+                                          np.log(np.concatenate(th)) - u0_np, lo, span), g, sigma)
         states, zc, vals, viol = generation(states, jax.random.fold_in(key, g), u0, data,
                                             jnp.asarray(lo, dtype), jnp.asarray(span, dtype),
                                             jnp.asarray(g <= n_explore))
