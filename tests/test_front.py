@@ -287,3 +287,12 @@ def test_overwrite_replaces_the_point_files_and_keeps_foreign_ones(arc_front, tm
     assert open(note).read() == "mine"
     for i in ids:
         assert _load(os.path.join(out, "points"), i + ".json")["params"]
+
+
+def test_an_oversized_batch_is_refused_before_compute(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("UKJAX_MEMORY_BYTES", "1e8")
+    out = tmp_path / "never"
+    rc = cli.main(["front", "--objectives", "e_ss_rms,U_rms", *HW, "--robust", "100000", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "of memory" in err, err
+    assert not out.exists()

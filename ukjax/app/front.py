@@ -19,6 +19,7 @@ from .report import hardware_dict
 
 CMD = "front"
 POINTS_DIR = "points"
+ROW_BYTES = 8192  # memory budget per rollout of a generation's batch (not measured: a generous bound)
 POINT_RE = re.compile(files.KNOWN_OUTPUTS["points"][0])  # points/pNN.json
 #: the flag of each front_and_evaluate argument, for core messages (SettingError)
 FLAGS = {"objectives": "--objectives", "generations": "--generations", "runs": "--runs",
@@ -145,6 +146,13 @@ def _checks(out, objectives, trajectory, controller, gains, set, T, dt, params, 
     files.check_writable(out)
     from . import budget
     budget.check_steps(cfg.n_steps, CMD)
+    # a generation's rollouts run as one batch: a carry per row and its temporaries (a margin of
+    # ROW_BYTES / CARRY_BYTES = 32 over tune's per-step carry bound), and the nominal record
+    n_rows = len(core.scalarisation_weights(len(objectives), runs)) * population * (robust or 1) * (noise_seeds or 1)
+    budget.check(f"front ({n_rows} rollouts per generation)",
+                 memory=n_rows * (ROW_BYTES + tune_core.DELAY_BYTES * int(cfg.delay))
+                 + budget.simulate_bytes(cfg.n_steps, 10),
+                 hint="fewer --runs, --population, --robust or --noise-seeds")
     from .report import _fingerprint, config_dict
     fp = _fingerprint({"config": config_dict(cfg, base), "params": list(names), "objectives": list(objectives),
                        "generations": generations, "runs": runs, "population": population, "box": box,
