@@ -296,3 +296,19 @@ def test_an_oversized_batch_is_refused_before_compute(tmp_path, capsys, monkeypa
     _, err = capsys.readouterr()
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "of memory" in err, err
     assert not out.exists()
+
+
+def test_the_shipped_tune_result_of_the_same_setting_is_marked_by_default():
+    """Without --tuned, the shipped `ukjax tune` result tuned for the same trajectory, controller,
+    hardware, limit and noise is the one marked; another setting has none."""
+    from ukjax.app import front as A
+    from ukjax.app.common import resolve_hardware, resolve_run
+    noisy = ["U_max=24", "noise_q=1e-4", "noise_v=1e-3"]
+    for ctrl, tc, aw, sets, want in (("arc", 0.005, None, noisy, "circle_arc_24V_tc5ms"),
+                                     ("pid", 0.001, "freeze", noisy, "circle_pid_24V_tc1ms"),
+                                     ("pid", 0.001, None, noisy, None),        # the shipped PID froze
+                                     ("arc", 0.002, None, noisy, None),        # no 2 ms file
+                                     ("arc", 0.005, None, ["U_max=24"], None)):  # no noise
+        c, base = resolve_run("front", "circle", ctrl, None, sets)
+        hw = resolve_hardware(None, control_period=tc, delay=1, anti_windup=aw)
+        assert A._shipped_tuned("circle", c, hw, base) == want, (ctrl, tc, aw, sets)

@@ -334,7 +334,8 @@ def build_parser():
     p.add_argument("--noise-seeds", type=int, default=None, metavar="N",
                    help="with measurement noise: the mean over N noise seeds (x the --robust plants)")
     p.add_argument("--tuned", default=None, metavar="FILE.json",
-                   help="a `ukjax tune` gains file to mark on front.png (its gains, this run's plant and hardware)")
+                   help="a `ukjax tune` gains file to mark on front.png (its gains, this run's plant and hardware; "
+                   "default: the shipped tune result of this setting, if any)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of CMA-ES and the --robust plants")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for front.csv, points/, front.png, summary.json and run.json (created)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 import re
@@ -137,6 +138,10 @@ def _checks(out, objectives, trajectory, controller, gains, set, T, dt, params, 
     check_run(cfg, base)
     tune_core.check_start(base, names)
     tuned_p = None
+    label = "--tuned"
+    if tuned is None:  # the shipped tune result of this very setting, when there is one
+        tuned = _shipped_tuned(trajectory, ctrl, hw, base)
+        label = f"shipped {tuned}"
     if tuned is not None:  # tune's single-objective result, marked on front.png
         t_ctrl, t_p = resolve_run(CMD, trajectory, None, tuned, None, warn_unused=False)
         if t_ctrl != ctrl:
@@ -159,9 +164,29 @@ def _checks(out, objectives, trajectory, controller, gains, set, T, dt, params, 
                        "points": points, "robust": robust, "noise_seeds": noise_seeds, "seed": seed,
                        "tuned": tuned})
     return {"cfg": cfg, "base": base, "names": names, "ctrl": ctrl, "objectives": objectives,
-            "warnings": warnings, "fp": fp, "tuned": tuned, "tuned_p": tuned_p, "robust": robust,
+            "warnings": warnings, "fp": fp, "tuned": tuned, "tuned_p": tuned_p, "tuned_label": label, "robust": robust,
             "noise_seeds": noise_seeds, "seed": seed, "generations": generations, "runs": runs,
             "population": population, "box": box, "points": points}
+
+
+def _shipped_tuned(trajectory, ctrl, hw, base):
+    """The name of the shipped gains file (ukjax/gains, `ukjax tune` results) tuned for this
+    trajectory, controller, hardware, voltage limit and noise, or None: marked by default."""
+    from .. import specs
+    for path in sorted(specs._gains_folder().glob("*.json")):
+        try:
+            with open(path, encoding="utf-8") as f:
+                g = json.load(f)
+            params = g.get("params", {})
+            same = (g.get("controller") == ctrl and g.get("trajectory") == trajectory
+                    and g.get("hardware") == {**hw, "control_period": float(hw["control_period"])}
+                    and all(float(params.get(k, getattr(default_params(trajectory), k))) == float(getattr(base, k))
+                            for k in ("U_max", "noise_q", "noise_v")))
+        except (OSError, ValueError, TypeError, AttributeError):
+            continue
+        if same:
+            return path.stem
+    return None
 
 
 def common_params(spec):
@@ -186,7 +211,7 @@ def _marks(cfg, base, job, rep) -> list:
         out = [("start (--gains / --set)", rep.start),
                ("default = " + paper if paper else "default gains", core.nominal_metrics(cfg, p))]
     if job["tuned_p"] is not None:
-        out.append(("tune's result (--tuned)", core.nominal_metrics(cfg, job["tuned_p"])))
+        out.append((f"tune's result ({job['tuned_label']})", core.nominal_metrics(cfg, job["tuned_p"])))
     return out
 
 
