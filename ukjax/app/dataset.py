@@ -74,10 +74,10 @@ def _long_name(name: str) -> str:
 def _unit(name: str) -> str:
     if name.startswith("d_"):
         metric, _, param = name[2:].partition("_d_")
-        return f"{plain_unit(core.UNITS.get(metric))} / {plain_unit(core.UNITS.get(param))}"
+        return f"{plain_unit(core.unit_of(metric))} / {plain_unit(core.unit_of(param))}"
     if name in core.FLAGS or name == "sample":
         return "1"
-    return plain_unit(core.UNITS.get(name, PARAM_INFO.get(name, ("-",))[0]))
+    return plain_unit(core.unit_of(name, PARAM_INFO.get(name, ("-",))[0]))
 
 
 def sweep_dataset(spec: core.Spec, arrays: dict, meta: dict):

@@ -57,7 +57,7 @@ def read_spec_text(path: str) -> str:
     """The text of a spec file; a name that is not a file here (fig8_9, fig8_9.toml,
     sweeps/fig8_9.toml) is looked up among the shipped specs."""
     p = str(path)
-    if not os.path.exists(p):
+    if not os.path.isfile(p):  # not a file here (a folder of the same name is not a spec either)
         p = specs.shipped_or_path(p, specs.spec_file, ("sweeps",))
     try:
         with open(p, "rb") as f:
