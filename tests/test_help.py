@@ -105,9 +105,11 @@ def test_top_level_description_and_version(capsys):
     assert cli.DESCRIPTION.replace("et al.", "et al").count(". ") == 0 and cli.DESCRIPTION.endswith(".")  # one sentence
     for cmd in ("simulate", "compare", "params", "bounds"):
         assert cmd in out
+    import jax
+    import jaxlib
     from ukjax import __version__
     assert cli.main(["--version"]) == 0
-    assert capsys.readouterr().out.strip() == f"ukjax {__version__}"
+    assert capsys.readouterr().out.strip() == f"ukjax {__version__} (jax {jax.__version__}, jaxlib {jaxlib.__version__})"
 
 
 def test_choices_match_the_core():

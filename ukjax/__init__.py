@@ -11,4 +11,4 @@ from .trajectory import Constraint, path_constraint, register as register_trajec
 from .objective import objective, Weights, needed as objective_needs
 from .sim import simulate
 
-__version__ = "0.1.0"
+from ._version import __version__

@@ -225,10 +225,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def version_line() -> str:
+    """What `ukjax --version` prints: ukjax's version and the jax and jaxlib it runs on."""
+    from importlib import metadata
+    from ._version import __version__
+
+    def dist(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+    return f"ukjax {__version__} (jax {dist('jax')}, jaxlib {dist('jaxlib')})"
+
+
 def build_parser():
-    from . import __version__
     ap = _Parser(prog="ukjax", description=DESCRIPTION, epilog=EPILOG)
-    ap.add_argument("--version", action="version", version=f"ukjax {__version__}")
+    ap.add_argument("--version", action="version", version=version_line(),
+                    help="print ukjax's version with the jax and jaxlib versions, and exit")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
