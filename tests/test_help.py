@@ -1,59 +1,11 @@
-"""The help and the README agree: every flag of every parser is in the README's usage block and
-vice versa; every flag has help text; --help shows defaults and choices; errors stay one line."""
+"""Every flag has help text; --help shows defaults and choices; errors stay one line. (The docs'
+command pages are generated from these parsers, so they and --help agree by construction:
+tests/test_docs.py checks every flag is on its page.)"""
 import argparse
-import os
-import re
 
 import pytest
 
 from ukjax import cli
-
-README = os.path.join(os.path.dirname(__file__), "..", "README.md")
-
-
-def _usage_block():
-    """The first indented block of the README's "## Usage" section, as lines."""
-    text = open(README, encoding="utf-8").read()
-    section = text.split("\n## Usage\n", 1)[1].split("\n## ", 1)[0]
-    lines, started = [], False
-    for line in section.splitlines():
-        if line.startswith("    "):
-            started = True
-            lines.append(line)
-        elif started and line.strip():
-            break
-        elif started:
-            lines.append(line)
-    return lines
-
-
-def readme_commands():
-    """{command: set of flags} from the usage block, HARDWARE expanded; '' holds top-level flags."""
-    cmds, hardware, current = {}, set(), None
-    for line in _usage_block():
-        s = line.strip()
-        if s.startswith("HARDWARE:"):  # its flags are the bracketed ones ("with --set ..." is prose)
-            current = "HARDWARE"
-            hardware |= set(re.findall(r"\[(--[A-Za-z][A-Za-z0-9-]*)", s))
-            continue
-        m = re.match(r"ukjax (\S+)", s)
-        if m:
-            current = "" if m.group(1).startswith("--") else m.group(1)
-            cmds.setdefault(current, set())
-        if current == "HARDWARE":
-            hardware |= set(re.findall(r"\[(--[A-Za-z][A-Za-z0-9-]*)", s))
-            continue
-        if current is None or not s:
-            continue
-        cmds[current] |= set(re.findall(r"--[A-Za-z][A-Za-z0-9-]*", s))
-        if "[HARDWARE]" in s:
-            cmds[current].add("HARDWARE")
-    for flags in cmds.values():
-        if "HARDWARE" in flags:
-            flags.discard("HARDWARE")
-            flags |= hardware
-    return cmds
-
 
 def _subparsers():
     ap = cli.build_parser()
@@ -63,17 +15,6 @@ def _subparsers():
 
 def _flags(parser):
     return {o for a in parser._actions for o in a.option_strings if o not in ("-h", "--help")}
-
-
-def test_readme_usage_lists_every_command_and_flag_and_no_other():
-    ap, subs = _subparsers()
-    readme = readme_commands()
-    assert set(readme) - {""} == set(subs), "commands in README vs parsers"
-    assert readme[""] == _flags(ap) == {"--version"}
-    for name, parser in subs.items():
-        have = _flags(parser)
-        assert have - readme[name] == set(), f"{name}: flags missing from the README usage block"
-        assert readme[name] - have == set(), f"{name}: README lists flags that do not exist"
 
 
 def test_every_flag_and_command_has_help():

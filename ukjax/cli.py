@@ -270,7 +270,7 @@ def build_parser():
                    help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("sweep", help="grid / Monte Carlo sweep from a TOML spec, heatmaps")
-    p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (see README, Sweeps; shipped: sweeps/*.toml)")
+    p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec: a TOML file, or a shipped spec by name (`ukjax list`; e.g. fig8_9); format: docs, Sweeps and heatmaps")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for results.npz/.csv, meta.json, heatmaps and chunks/ (created)")
     p.add_argument("--resume", action="store_true", help="skip chunks already written in DIR")

@@ -66,7 +66,7 @@ def tau2(con, K, mbar, p) -> tuple:
 
 def tau3(con, K, mbar, p, Gamma) -> tuple:
     """Robust term of eqs. (26)-(28): -W mu(sigma) Gamma, sigma = Upsilon Gamma,
-    mu sigma = sigma / max(||sigma||, eps) (continuous; NOTES.md)."""
+    mu sigma = sigma / max(||sigma||, eps) (continuous; docs/model.md)."""
     sigma = _scale(Gamma, K.ups)
     gain = -Gamma / safe_hypot(*sigma, min_norm=p.eps)
     return traj.geometry(con).W(K, mbar, p.Omega, _scale(gain, sigma))

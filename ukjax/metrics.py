@@ -1,6 +1,6 @@
 """The Table-2 metrics as an observer of the rollout (init / update / finalize).
 
-Trapezoidal rule on the step grid with t = 0 included (NOTES.md):
+Trapezoidal rule on the step grid with t = 0 included (docs/model.md):
   e_x_rms = sqrt(int e_x^2 dt / T), likewise e_y_rms; e_rms = sqrt(e_x_rms^2 + e_y_rms^2);
   U_i_rms = sqrt(int U_i^2 dt / T); e_max = max ||e|| and
   e_ss_rms = sqrt(int_{t_s}^T ||e||^2 dt / (T - t_s)) over t >= t_s; U_peak = max |U_i| over the

@@ -1,7 +1,7 @@
 """Parameters: everything a user may set, sweep, vmap or differentiate, as one flat NamedTuple.
 
-Defaults follow ../shared/paper/NOTES.md (the paper, with the gaps it leaves filled and
-documented). The names are the ones accepted by ``ukjax simulate --set NAME=VALUE``, gains files
+Defaults follow the docs page "The model and the paper", docs/model.md (the paper, with the gaps
+it leaves filled and documented). The names are the ones accepted by ``ukjax simulate --set NAME=VALUE``, gains files
 and sweep specs.
 """
 from __future__ import annotations
@@ -158,7 +158,7 @@ def initial_state_defaults(trajectory) -> dict:
 
 
 def default_params(trajectory="circle", **overrides) -> Params:
-    """The project defaults (NOTES.md), with the default initial state of ``trajectory``.
+    """The project defaults (docs/model.md), with the default initial state of ``trajectory``.
 
     Args:
       trajectory: a trajectory name or Constraint (see ``initial_state_defaults``).

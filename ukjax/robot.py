@@ -1,4 +1,4 @@
-"""Three-wheeled omnidirectional robot (paper Sec. II, eqs. 1-7, made consistent as in NOTES.md).
+"""Three-wheeled omnidirectional robot (paper Sec. II, eqs. 1-7, made consistent as in docs/model.md).
 
 q = (X, Y, theta). Wheel speeds V = J(theta) q_dot (eq. 3); motor force F = T1 U - T2 V (eq. 4);
 generalised force J^T F, so  M q_ddot + T2 J^T J q_dot = T1 J^T U  (eq. 7 with G = 0).

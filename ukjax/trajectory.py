@@ -2,7 +2,7 @@
 
 A path x_d(t) in the plane becomes the first-order servo constraint
     A = [I2 0],  c(q, t) = xd_dot(t) - lam (x - x_d(t)),
-so that Upsilon = A q_dot - c = e_dot + lam e (NOTES.md; lam = 0 is the paper's literal form,
+so that Upsilon = A q_dot - c = e_dot + lam e (docs/model.md; lam = 0 is the paper's literal form,
 which never sees the position). The second-order form A q_ddot = b (eq. 14) is derived by
 forward-mode autodiff (``second_order``), never by hand, so any user constraint works.
 """

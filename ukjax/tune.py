@@ -67,7 +67,7 @@ LOG_RANGE = 20.0        # the tuned gains stay within a factor e^20 of the start
 MAX_BAD_STEPS = 5       # consecutive skipped steps before tuning stops
 #: A log-space gradient norm above this is unusable: it means the linearised closed loop of the
 #: discretised system is unstable (RK4 outside its stability region inside tau3's boundary layer,
-#: see NOTES.md), so gradients grow exponentially with the horizon (measured: 1e15 after 0.3 s).
+#: see docs/model.md), so gradients grow exponentially with the horizon (measured: 1e15 after 0.3 s).
 GRAD_LIMIT = 1e6
 N_HELD_OUT = 64         # held-out plants for evaluation
 RECORD_EVERY = 10       # as `ukjax simulate` (its --record-every default), for compare.png
@@ -646,7 +646,7 @@ def dt_check(cfg: Config, before: Params, after: Params) -> dict:
     """Nominal objective at dt and at dt / 2, before and after: a resolution check of the gains.
 
     Tuning rewards high loop gain; near the limit of what RK4 resolves (the boundary layer of
-    tau3, NOTES.md) J starts to depend on the step itself. rel_diff above DT_CHECK_TOL is suspect.
+    tau3, docs/model.md) J starts to depend on the step itself. rel_diff above DT_CHECK_TOL is suspect.
     """
     return {"before": _dt_row(cfg, before), "after": _dt_row(cfg, after)}
 

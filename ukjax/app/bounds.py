@@ -95,7 +95,7 @@ def report_markdown(p: Params, trajectory="circle", T: float = 20.0, dt: float |
         f"Verdict: {ck['verdict']}.",
         "",
         "psi = (Upsilon, alpha_tilde - alpha); alpha is empirical, so these bounds certify this "
-        "trajectory only. Eq. (49) as printed is corrected (see README).",
+        "trajectory only. Eq. (49) as printed is corrected (docs: Theorem 1, measured).",
         "",
     ]
     return "\n".join(lines)

@@ -11,7 +11,7 @@ import textwrap
 PSI_UNIT = "m/s*"
 FOOTNOTE = ("* psi = (Upsilon [m/s], alpha_tilde - alpha [-]), so ||psi|| and the constants built on it "
             "mix m/s and the dimensionless alpha; alpha is empirical (max along this rollout), so the "
-            "bounds certify this trajectory only. Eq. (49) as printed is corrected (README). "
+            "bounds certify this trajectory only. Eq. (49) as printed is corrected (docs: Theorem 1, measured). "
             "--json prints every number.")
 
 

@@ -333,8 +333,8 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
              f"({os.cpu_count()} cores, jax {jax.__version__}, "
              f"{'float64' if jax.config.jax_enable_x64 else 'float32'}), RK4 with dt = {cfgs['circle'].step:g} s "
              f"(circle) and {cfgs['square'].step:g} s (square).", "",
-             "Defaults (NOTES.md): T1 = 1.5 N/V, T2 = 38 N s/m, lam = 4 1/s, t_s = 2 s; PID gains as in "
-             "ukjax/params.py (chosen by `ukjax.pid_tuning`, see README).", "", md_table]
+             "Defaults the paper does not give (docs/model.md): T1 = 1.5 N/V, T2 = 38 N s/m, lam = 4 1/s, t_s = 2 s; PID gains as in "
+             "ukjax/params.py (chosen by `python -m ukjax.app.pid_tuning`).", "", md_table]
     lines += [s for s in extra_sections if s]
     lines += ["## Figures", ""]
     for f in sorted(figs):

@@ -8,7 +8,7 @@ t >= t_s with k_s = ceil(t_s / h - 1e-6)). A rollout whose state is not finite o
 MAX_STATE is flagged diverged and frozen, as in ukjax.
 
 None of this imports ukjax: the equations are written out again from the model description
-(../shared/paper/NOTES.md), so agreement with ukjax is a check of both.
+(docs/model.md, "The model and the paper"), so agreement with ukjax is a check of both.
 
   numpy_rollouts   NumPy vectorised over the batch, Python loop over the steps.
   numba_rollouts   numba njit(parallel=True), prange over rollouts, scalar RK4 inner loop,
