@@ -124,9 +124,15 @@ def test_simulate_writes_readable_outputs(tmp_path, capsys, umask):
     umask(0o022)
     out = tmp_path / "run"
     assert report.run_simulate_cmd(str(out), T=1.0, set=["k_c=6", "t_s=0.5"]) == 0
-    line = capsys.readouterr().out.strip().splitlines()
-    assert len(line) == 1 and line[0].startswith("U_A_rms=") and " e_x_rms=" in line[0] and " objective=" in line[0]
+    lines = capsys.readouterr().out.strip().splitlines()
     m = json.loads((out / "metrics.json").read_text())
+    # grouped, with units: every metric once, its value as in metrics.json
+    groups = {ln.split()[0]: ln for ln in lines}
+    assert list(groups)[:2] == ["tracking", "voltages"] and f"objective {m['objective']:.4g}" in groups["J"]
+    assert f"e_x_rms {m['e_x_rms']:.4g} m" in groups["tracking"] and f"U_A_rms {m['U_A_rms']:.4g} V" in groups["voltages"]
+    assert f"U_tv {m['U_tv']:.4g} V/s" in groups["voltages"] and f"diverged {m['diverged']}" in groups["flags"]
+    shown = [w for ln in lines for w in ln.split()]
+    assert sorted(k for k in m if k != "config") == sorted(w for w in shown if w in m)
     assert m["config"]["controller"] == "arc" and m["config"]["params"]["k_c"] == 6.0
     assert m["config"]["dt"] == 1e-3 and "objective" in m
     for f in os.listdir(out):

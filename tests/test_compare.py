@@ -37,7 +37,10 @@ def test_compare_two_simulate_runs(two_runs, tmp_path, capsys):
             assert k in rows[0], k
     assert float(rows[0]["objective"]) == pytest.approx(ma["objective"], rel=1e-12)
     assert rows[0]["controller"] == "arc" and rows[1]["controller"] == "pid"  # a setting that differs
-    assert "k_c" not in rows[0]  # one that does not
+    assert "m" not in rows[0]  # one that does not
+    # a gain only one controller reads is that run's alone: empty under the other, not its default
+    assert float(rows[0]["k_c"]) == 8.0 and rows[1]["k_c"] == ""
+    assert float(rows[1]["Kp"]) > 0 and rows[0]["Kp"] == ""
     md = (out / "compare.md").read_text()
     assert "| metric | arc_run | pid_run |" in md and "| controller | arc | pid |" in md
     assert "compare.png" in md

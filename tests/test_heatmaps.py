@@ -170,7 +170,9 @@ def test_short_ranges_stay_readable():
     shown = [t.get_text() for t in ax.get_xticklabels(minor=False) if t.get_text()]
     assert shown == [f"{t:.4g}" for t in x]
     assert not [t.get_text() for t in ax.get_xticklabels(minor=True) if t.get_text()]
-    assert cax.get_ylabel() == "e_rms [mm]" and type(ax.collections[0].norm).__name__ == "LogNorm"
+    # full colour over a 2% spread says so on the colour bar
+    assert cax.get_ylabel() == "e_rms [mm]\n(spread only 2.1% of the max)"
+    assert type(ax.collections[0].norm).__name__ == "LogNorm"
     labels = [t.get_text() for t in cax.get_yticklabels() if t.get_text()]
     assert len(labels) >= 2 and all(5.5 <= float(s) <= 5.7 for s in labels), labels
     plots.close(fig)
@@ -206,3 +208,24 @@ def test_shipped_specs_mark_the_papers_point_on_the_grid():
                                                                "e_ss_rms": "min", "e_max": "min"}
     hw = load_spec(spec_path("hardware.toml"))
     assert hw.heatmaps[0]["mask"] == ("U_peak", ">", 24.0) and hw.heatmaps[0]["best"] == "min"
+
+
+def test_log_colour_bars_label_both_ends_and_wide_spreads_carry_no_note():
+    """A log bar whose first 1-2-5 tick is far above its minimum gets the minimum as a label
+    (grid4d's bars started unlabelled); a spread of more than 5% gets no note."""
+    lo, hi = 2.1e-6, 117e-6
+    ticks = plots._log_ticks(lo, hi)
+    assert ticks[0] == pytest.approx(lo) and ticks[-1] == pytest.approx(100e-6)
+    assert list(ticks[1:]) == pytest.approx([5e-6, 10e-6, 20e-6, 50e-6, 100e-6])
+    assert plots._log_ticks(1.0, 1e3)[0] == 1.0  # a decade tick at the bottom: nothing added
+    v = np.geomspace(lo, hi, 10).reshape(2, 5)
+    p = dict(values=v, n_diverged=np.zeros((2, 5)), n_total=np.ones((2, 5)), label="e_ss_rms [m]", signed=False,
+             name="e_ss_rms", unit="m", log_colour=True)
+    fig = plots.sweep_heatmaps([p], x=np.arange(5.0), y=np.array([0.1, 0.2]), xlabel="k_a [-]", ylabel="k_b [1/s]")
+    fig.canvas.draw()
+    cax = fig.axes[1]
+    assert cax.get_ylabel() == "e_ss_rms [$\\mu$m]", cax.get_ylabel()
+    labels = [t.get_text() for t in cax.get_yticklabels() if t.get_text()]
+    assert labels[0] == "2.1", labels
+    assert plots.spread_note([1.0, 1.2]) == "" and plots.spread_note([1.0, 1.01]) == "spread only 0.99% of the max"
+    plots.close(fig)

@@ -172,14 +172,14 @@ def _common(p, trajectory=True, controller=True):
     p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, within 1%% on the default case)")
 
 
-def _hardware(p):
+def _hardware(p, limit_where="--set U_max=24"):
     """The hardware flags (issue 10); unset flags take the gains file's settings, else the defaults."""
     p.add_argument("--control-period", type=float, default=None, metavar="SECONDS",
                    help="sampled-data control every Tc seconds, voltages held in between (default 0: continuous)")
     p.add_argument("--delay", type=int, default=None, metavar="N",
                    help="measurement delay in whole control periods (default 0; needs --control-period)")
     p.add_argument("--saturation", default=None, choices=("hard", "smooth"),
-                   help="voltage limit U_max (--set U_max=24): hard clip or smooth soft clip (default hard)")
+                   help=f"voltage limit U_max ({limit_where}): hard clip or smooth soft clip (default hard)")
     p.add_argument("--anti-windup", default=None, choices=("none", "freeze"),
                    help="freeze: no adaptation / PID integration while a wheel saturates (default none)")
 
@@ -255,6 +255,8 @@ def build_parser():
                    help="folder for metrics.json, trajectory.npz and the PNG figures (created)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("reproduce", help="the paper's Table 2 and Figs. 2-13, with report.md")
     p.add_argument("--out", required=True, metavar="DIR",
@@ -281,7 +283,7 @@ def build_parser():
     p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
-    _hardware(p)
+    _hardware(p, limit_where="a spec's [fixed] U_max = 24")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
     _distributed(p)
@@ -338,10 +340,15 @@ def build_parser():
     p = sub.add_parser("params", help="every --set name with its unit, default per trajectory and controller")
     p.add_argument("--json", dest="as_json", action="store_true", help="print the table as JSON")
 
-    p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): figures, compare.md, compare.csv")
+    p = sub.add_parser("list", help="the sweep specs and gains files that ship with ukjax, by name")
+    p.add_argument("--json", dest="as_json", action="store_true", help="print them as JSON, with each file's path")
+
+    p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): compare.png, compare.md, compare.csv")
     p.add_argument("runs", nargs="+", metavar="DIR", help="run folders written by `ukjax simulate` (or `ukjax tune`)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for compare.md, compare.csv and compare.png (created)")
     p.add_argument("--labels", default=None, metavar="A,B,...", help="one label per run (default: the folder names)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
     return ap
 
 
@@ -355,6 +362,7 @@ COMMANDS = {
     "bench": ("ukjax.bench.harness", "run"),
     "params": ("ukjax.app.params_cmd", "run"),
     "compare": ("ukjax.app.compare", "run"),
+    "list": ("ukjax.app.list_cmd", "run"),
 }
 
 
@@ -372,7 +380,8 @@ def main(argv=None):
         code = getattr(importlib.import_module(module), name)(**kwargs)
     except (ValueError, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
+        from .app.messages import way_out
+        print(f"ukjax {args.command}: error: {way_out(args.command, msg)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:  # a command may say what is kept and how to go on (SIGTERM: 143)
         print(f"ukjax {args.command}: {getattr(err, 'what', 'interrupted')}" + (f"; {err}" if str(err) else ""),

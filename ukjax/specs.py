@@ -58,3 +58,9 @@ def shipped_or_path(path: str, lookup, folders: tuple) -> str:
         except ValueError:
             pass
     return path
+
+
+def known_gains() -> tuple:
+    """Names of the shipped gains files, e.g. ('circle_arc_24V_tc1ms.json', ...)."""
+    folder = _gains_folder()
+    return tuple(sorted(p.name for p in folder.glob("*.json"))) if folder.is_dir() else ()

@@ -105,7 +105,7 @@ METRIC_TEXT = {
     "U_peak": "peak wheel voltage", "alpha_max": r"max $\tilde\alpha$", "U_peak_ss": r"peak voltage after $t_s$",
     "U_cmd_peak": "peak commanded voltage", "sat_frac": "fraction of time saturated",
     "U_excess2": r"mean squared excess over $U_{\max}$", "t_settle": "settling time",
-    "overshoot": "overshoot after entering the band", "objective": "objective J",
+    "overshoot": "overshoot after entering the band", "objective": "J, tracking and voltage cost",
 }
 #: metrics drawn with a log colour scale wherever they appear (when every value is > 0): the
 #: tracking errors, whose maps span decades in one sweep and a few percent in another; the

@@ -1001,7 +1001,8 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
                       mode: str = "auto", seed: int = 0, dist: PlantDistribution = PlantDistribution(),
                       progress: Optional[Callable[[int, float], None]] = None, method: str = "auto",
                       population: Optional[int] = None, box: float = BOX,
-                      noise_seeds: Optional[int] = None) -> TuneReport:
+                      noise_seeds: Optional[int] = None,
+                      stage: Optional[Callable[[str], None]] = None) -> TuneReport:
     """The whole tuning job of ``ukjax tune``: sample plants, evaluate, tune, evaluate, check.
 
     Args:
@@ -1018,6 +1019,8 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
       noise_seeds: tune the mean (flavour) J over this many measurement-noise seeds per training
         plant (the nominal plant, or each of the n_plants): a batch of plants x seeds, the seeds
         from PRNGKey(seed) folded with 4 (the held-out plants draw their own, fold 1).
+      stage: optional callback(text), called as each stage outside the steps begins (the
+        evaluations and compiles before the first step, and the evaluations after the last).
     Returns:
       TuneReport.
     Raises:
@@ -1037,13 +1040,17 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
     if noise_seeds is not None:
         plants = with_noise_seeds(jax.random.fold_in(key, 4), base, noise_seeds, plants)
 
+    say = stage or (lambda text: None)
+
     def start():  # what does not depend on the tuning
+        say(f"evaluating the start on the nominal plant and {N_HELD_OUT} held-out plants (compiling)")
         held_out = sample_plants(key, base, N_HELD_OUT, dist, fold=1)
         ev = evaluate(cfg, base, held_out)
         grad_base = None if plants is None else objective_gradient(cfg, base, names)
         return held_out, ev, grad_base
 
     def main():
+        say("compiling the train step; the gradient at the start")
         step, theta0, data, n = train_setup(cfg, base, names, lr, plants, flavour, mode=mode)
         th0, u0, state0 = start_state(theta0, lr)
         first = step(u0, state0, data)  # the gradient at the start: the check's, and the loop's first step
@@ -1053,9 +1060,12 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
             check, chosen, reason = None, "gradient", "several processes: the gradient (no gradient check)"
         else:
             pop = _population_program(cfg, names, plants is not None, flavour, None)
+            say("checking the gradient against secants along 3 directions")
             check = gradient_check(pop, u0, first[3], data, check_step(lr, len(names)),
                                    jax.random.fold_in(key, 2), n)
             chosen, reason = choose_method(method, check)
+        say(f"tuning by {'the gradient (adam)' if chosen == 'gradient' else 'CMA-ES'}: {steps} "
+            + ("steps" if chosen == "gradient" else "generations"))
         if chosen == "gradient":
             res = optimise(step, theta0, data, steps, lr, progress, n, first=first)
             budget = len(res.history.step) * n
@@ -1067,6 +1077,7 @@ def tune_and_evaluate(cfg: Config, base: Params, names: Optional[Sequence[str]] 
 
     held_out, before, grad_base = start()
     res, chosen, reason, check, budget = main()
+    say("evaluating the tuned gains (nominal, held-out, the dt/2 check)")
     dt_before = _dt_row_from(before.nominal["objective"], _half_dt_objective(cfg, base))
     if res.best_step == 0:
         p_after = base  # exactly the starting point (no exp(log(x)) round trip)

@@ -8,21 +8,34 @@ from .. import bounds as core
 from ..params import Params
 from . import common, messages
 
-#: the one-line note when a run sets a voltage limit or (in its gains file) sampled control;
-#: bounds has no control-period flag, and its numbers are those of continuous, unlimited control
-HARDWARE_NOTE = "Theorem 1 assumes neither saturation nor sampling ({what}); these bounds (and --check) are for continuous, unlimited control"
+#: the one-line note when a run sets a voltage limit, sensor noise or (in its gains file) sampled
+#: control: Theorem 1 covers none of them, and bounds computes the continuous, unlimited,
+#: noiseless loop (so a hardware-tuned gains file is accepted, its hardware left out)
+HARDWARE_NOTE = ("Theorem 1 assumes neither saturation nor sampling nor sensor noise (left out here: {what}); "
+                 "these bounds (and --check) are for continuous, unlimited, noiseless control")
 
 
 def hardware_note(p: Params, gains=None):
-    """The note's text when U_max is finite or the gains file's "hardware" samples, else None."""
+    """The note's text when U_max is finite, noise is set or the gains file's "hardware" samples,
+    else None."""
     what = []
     if math.isfinite(float(p.U_max)):
         what.append(f"U_max = {float(p.U_max):g} V")
     if gains:
-        Tc = common.resolve_hardware(gains)["control_period"]
-        if Tc:
-            what.append(f"the gains file's control_period = {Tc:g} s")
+        hw = common.resolve_hardware(gains)
+        if hw["control_period"]:
+            what.append(f"the gains file's control_period = {hw['control_period']:g} s"
+                        + (f" and delay {hw['delay']}" if hw["delay"] else ""))
+        if hw["anti_windup"] != "none":
+            what.append(f"anti-windup {hw['anti_windup']}")
+    noise = [f"{k} = {float(getattr(p, k)):g}" for k in ("noise_q", "noise_v") if float(getattr(p, k)) > 0]
+    what += noise
     return HARDWARE_NOTE.format(what=", ".join(what)) if what else None
+
+
+def without_hardware(p: Params) -> Params:
+    """p for Theorem 1's loop: no voltage limit, no sensor noise (the note says so)."""
+    return p._replace(U_max=math.inf, noise_q=0.0, noise_v=0.0)
 
 
 def _for_the_command_line(res: dict) -> dict:
@@ -51,7 +64,7 @@ def run(trajectory="circle", gains=None, set=None, T=20.0, dt=None, x32=False, d
                  memory=budget.bounds_bytes(cfg.n_steps), hint="shorten --T or raise --dt")
     budget.check_steps(cfg.n_steps, "bounds")
     note = hardware_note(p, gains)
-    res = core.compute_bounds(p, trajectory, T=T, dt=dt, d_bar=d_bar, check=check)
+    res = core.compute_bounds(without_hardware(p), trajectory, T=T, dt=dt, d_bar=d_bar, check=check)
     for msg in warnings + ([note] if note else []):
         messages.warn("bounds", msg)
     if as_json:

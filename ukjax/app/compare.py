@@ -42,10 +42,15 @@ def _flatten(d, prefix=""):
 
 
 def _settings(config: dict) -> dict:
-    """metrics.json's config, flat: hardware.* keys and the parameters by name (null U_max: inf)."""
+    """metrics.json's config, flat: hardware.* keys and the parameters by name (null U_max: inf),
+    without the gains the run's controller never reads (an ARC gain of a PID run, and the other
+    way round: they are left empty in the "settings that differ" table, not shown as if used)."""
+    from ..params import unused_params
     settings = _flatten({k: v for k, v in config.items() if k != "params"})
+    params = config.get("params") or {}
+    unused = set(unused_params(config["controller"], params)) if config.get("controller") else set()
     settings.update({k: (math.inf if v is None and k == "U_max" else v)
-                     for k, v in (config.get("params") or {}).items()})
+                     for k, v in params.items() if k not in unused})
     return settings
 
 
@@ -260,7 +265,7 @@ def _check_out(runs, out) -> None:
                              "into a folder of its own; use another --out")
 
 
-def run(runs, out, labels=None):
+def run(runs, out, labels=None, no_progress=False):
     """``ukjax compare DIR DIR ... --out DIR [--labels a,b,...]``.
 
     Like every command that writes a folder, it holds --out with files.locked_output (the lock,
@@ -271,6 +276,9 @@ def run(runs, out, labels=None):
 
     Raises: ValueError / OSError with a one-line message, before anything is written.
     """
+    from . import progress
+    say = progress.stages("compare", 2, progress.wanted(no_progress)) or (lambda text: None)
+    say(f"reading {len(runs)} run folder(s)")
     loaded = load_runs(runs, labels)
     _check_out(runs, out)
     files.check_writable(out)
@@ -285,6 +293,7 @@ def run(runs, out, labels=None):
                 raise
             raise ValueError(msg[:cut] + "; use another --out, or an empty one") from None
         with folder.staging() as stage:
+            say("drawing compare.png; compare.csv and compare.md")
             write_files(stage, loaded)
             folder.commit(stage)
     print(f"wrote {os.path.join(out, 'compare.md')}")

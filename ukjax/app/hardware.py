@@ -128,6 +128,8 @@ def write(out: str, T: float = 20.0, progress=None) -> str:
     res = runs(T, progress)
     files.write_json(os.path.join(out, "hardware.json"),
                      {f"Tc={Tc:g} {c} {kind}": r.metrics for (Tc, c, kind), r in res.items()})
+    if progress:
+        progress("hardware limits: the voltage figure; report.md")
     recs, mets, panels = figure_runs(res)
     files.save_figure(plots.limited_voltage_figure(recs, U_MAX, title="wheel A voltage", panels=panels,
                                                    Tc=PERIODS[-1], delay=DELAY, metrics=mets),

@@ -312,8 +312,31 @@ def _log_ticks(lo, hi):
         t = LogLocator(10, subs=(1.0,), numticks=8).tick_values(lo, hi)
     t = np.asarray([v for v in t if lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9)])
     if t.size < 2:  # a very short range: its ends
-        t = np.array([lo, hi])
+        return np.array([lo, hi])
+    # the ends get a label of their own when the nearest tick is far from them (more than a
+    # fifth of the bar away), so the bar never starts or ends unlabelled
+    span = np.log10(hi / lo)
+    if np.log10(t[0] / lo) > 0.2 * span:
+        t = np.concatenate([[lo], t])
+    if np.log10(hi / t[-1]) > 0.2 * span:
+        t = np.concatenate([t, [hi]])
     return t
+
+
+#: a colour map whose values spread by less than this fraction of their largest is labelled
+#: with its spread: full colour over a few percent would read as a large effect
+NARROW_SPREAD = 0.05
+
+
+def spread_note(values) -> str:
+    """'' or, for positive values spreading by less than NARROW_SPREAD of the largest, a note
+    such as 'spread only 2.2% of the max' (for the colour bar's label)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size < 2 or v.min() <= 0:
+        return ""
+    spread = (v.max() - v.min()) / v.max()
+    return f"spread only {100 * spread:.2g}% of the max" if 0 < spread < NARROW_SPREAD else ""
 
 
 def _grid_ticks(axis, values, log):
@@ -382,7 +405,8 @@ def sweep_heatmaps(panels, x, y, xlabel, ylabel, xlog=False, ylog=False, title="
             norm, log_c = LogNorm(lo, hi), True
         cm = plt.get_cmap(cmap).with_extremes(bad="0.8")
         mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(v), cmap=cm, norm=norm, shading="flat")
-        cb = fig.colorbar(mesh, ax=ax, label=label)
+        note = "" if p.get("signed") else spread_note(fin)
+        cb = fig.colorbar(mesh, ax=ax, label=label + (f"\n({note})" if note else ""))
         if log_c:  # readable ticks on any log range, no run-together minor labels
             cb.ax.yaxis.set_major_locator(FixedLocator(_log_ticks(norm.vmin, norm.vmax)))
             cb.ax.yaxis.set_major_formatter(FuncFormatter(_plain))
@@ -544,6 +568,10 @@ def bench_scaling_figure(batch, horizon, title=""):
 
 
 # --- run comparison (app/compare.py) ---
+#: compare.png draws every wheel's voltage for up to this many runs, one line per run beyond
+COMPARE_WHEELS_UP_TO = 2
+
+
 def compare_figure(runs, title=""):
     """Several runs overlaid (compare.png): the path, ||e(t)|| (log), the wheel voltages, alpha(t).
 
@@ -559,14 +587,20 @@ def compare_figure(runs, title=""):
         return fig
     colours = [f"C{i % 10}" for i in range(len(runs))]
     ideal_drawn = []
+    wheels = len(runs) <= COMPARE_WHEELS_UP_TO  # few runs: each wheel; more: one line per run
     for (label, rec), c in zip(runs, colours):
         ap.plot(rec["q"][:, 0], rec["q"][:, 1], color=c, lw=1.3, label=label)
         ap.plot(rec["q"][0, 0], rec["q"][0, 1], "o", color=c, ms=4)
         en = np.linalg.norm(rec["e"], axis=1)
         ae.semilogy(rec["t"], np.maximum(en, 1e-12), color=c, lw=1.2, label=label)
-        for i, ls in enumerate(("-", "--", ":")):
-            au.plot(rec["t"], rec["U"][:, i], color=c, ls=ls, lw=1.0,
-                    label=f"{label}: $U_{'ABC'[i]}$")
+        U = np.asarray(rec["U"])
+        peak = f" (peak {np.max(np.abs(U)):.3g} V)" if U.size else ""
+        if wheels:
+            for i, ls in enumerate(("-", "--", ":")):
+                au.plot(rec["t"], U[:, i], color=c, ls=ls, lw=1.0,
+                        label=f"{label}: $U_{'ABC'[i]}$" + (peak if i == 0 else ""))
+        else:
+            au.plot(rec["t"], np.max(np.abs(U), axis=1), color=c, lw=1.0, label=label + peak)
         a = rec.get("alpha")
         if a is not None and np.size(a):
             a = np.asarray(a).reshape(len(rec["t"]), -1)
@@ -589,13 +623,16 @@ def compare_figure(runs, title=""):
     ae.set_title("tracking error")
     allU = np.abs(np.concatenate([np.asarray(r["U"]).ravel() for _, r in runs]))
     lim = 1.5 * max(np.percentile(allU, 99), 1e-9) if allU.size else 1.0
-    peaks = ", ".join(f"{lb} {np.max(np.abs(r['U'])):.3g} V" for lb, r in runs)
-    if allU.size and allU.max() > lim:  # start-up spikes would flatten the rest: clip, name the peaks
-        au.set_ylim(-lim, lim)
-        peaks += " (axis clipped)"
+    clipped = bool(allU.size and allU.max() > lim)
+    if clipped:  # start-up spikes would flatten the rest: clip (the legend gives each run's peak)
+        au.set_ylim(-lim if wheels else 0.0, lim)
     au.set_xlabel("t [s]")
-    au.set_ylabel("wheel voltage [V]")
-    au.set_title(f"wheel voltages (A solid, B dashed, C dotted); peak $|U|$: {peaks}", fontsize=8)
+    if wheels:
+        au.set_ylabel("wheel voltage [V]")
+        au.set_title("wheel voltages (A solid, B dashed, C dotted)" + (", axis clipped" if clipped else ""))
+    else:
+        au.set_ylabel(r"$\max_i |U_i(t)|$ [V]")
+        au.set_title("largest wheel voltage of each run" + (", axis clipped" if clipped else ""))
     aa.set_xlabel("t [s]")
     aa.set_ylabel(r"$\tilde\alpha$ [-]")
     aa.set_title(r"adaptive parameter $\tilde\alpha(t)$ (PID: constant)")
@@ -603,7 +640,7 @@ def compare_figure(runs, title=""):
         ax.grid(alpha=0.3)
     for ax in (ap, ae, aa):
         ax.legend(fontsize=7)
-    au.legend(fontsize=6, ncol=max(1, len(runs)))
+    au.legend(fontsize=6, ncol=max(1, len(runs)) if wheels else 1)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -46,15 +46,16 @@ def hardware_dict(cfg: Config) -> dict:
             "saturation": cfg.saturation, "anti_windup": cfg.anti_windup}
 
 
-def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None):
+def write_rollout_figures(out, records, cfg: Config, prefix="", numbers=None, note=None):
     """Figures of one trajectory's runs. records: {'arc': rec, 'pid': rec} (either may be absent).
 
-    numbers: optional dict name -> figure number (paper numbering) used in file names.
+    numbers: optional dict name -> figure number (paper numbering) used in file names; note:
+    None, or a callback(file name) called after each figure is written (progress).
     """
-    return draw_rollout_figures(out, records, cfg.trajectory_name, cfg.n_steps * cfg.step, prefix, numbers)
+    return draw_rollout_figures(out, records, cfg.trajectory_name, cfg.n_steps * cfg.step, prefix, numbers, note)
 
 
-def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=None):
+def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=None, note=None):
     """write_rollout_figures from plain values (trajectory name, horizon T [s])."""
     from . import plots
     names = numbers or {"path": "path", "x": "x", "y": "y", "U": "voltages", "e": "error", "alpha": "alpha"}
@@ -67,6 +68,8 @@ def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=N
         path = os.path.join(out, f"{prefix}{names[key]}.png")
         files.save_figure(fig, path)
         written.append(path)
+        if note:
+            note(os.path.basename(path))
 
     save(plots.path_figure(records, title=f"{traj}: trajectory of the robot centre"), "path")
     save(plots.axis_figure(records, 0, zoom=zoom, title=f"{traj}: X(t)"), "x")
@@ -81,21 +84,26 @@ def draw_rollout_figures(out, records, traj: str, T: float, prefix="", numbers=N
     return written
 
 
-def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = None) -> dict:
+def run_simulate(cfg: Config, p: Params, out: str, record_every: int | None = None, progress=None) -> dict:
     """`ukjax simulate`: one rollout; writes metrics.json, trajectory.npz and figures into out.
 
+    progress: None, or a callback(text) called as each stage begins (app/progress.stages).
     Returns the metrics (with 'config' left out).
     """
+    say = progress or (lambda text: None)
+    say(f"simulating {cfg.n_steps * cfg.step:g} s ({cfg.n_steps} RK4 steps; compiling first)")
     if not cfg.record_every:
         cfg = dataclasses.replace(cfg, record_every=_record_every(None, cfg.n_steps, cfg.sampled and cfg.steps_per_sample))
     res = simulate(cfg, p)
     files.ensure_dir(out)
     files.write_npz(os.path.join(out, "trajectory.npz"), **res.record)
     rec = dict(res.record, t_s=float(p.t_s), U_max=float(p.U_max))
+    say("drawing the figures")
+    note = (lambda name: messages.info(f"ukjax simulate:       drew {name}")) if progress else None
     import warnings
     with warnings.catch_warnings(), np.errstate(all="ignore"):  # a diverged run's huge values draw quietly
         warnings.simplefilter("ignore", RuntimeWarning)
-        write_rollout_figures(out, {cfg.controller: rec}, cfg)
+        write_rollout_figures(out, {cfg.controller: rec}, cfg, note=note)
     files.write_json(os.path.join(out, "metrics.json"), {**res.metrics, "config": config_dict(cfg, p)})
     return res.metrics
 
@@ -128,7 +136,7 @@ def _record_every(record_every, n_steps: int, steps_per_sample: int = 0) -> int:
 
 def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
                      dt=None, x32=False, gamma="eq51", record_every=None, control_period=None,
-                     delay=None, saturation=None, anti_windup=None, overwrite=False):
+                     delay=None, saturation=None, anti_windup=None, overwrite=False, no_progress=False):
     """``ukjax simulate``: resolve the flags, check the run, write the outputs, print the metrics.
 
     Args (the parsed flags): out folder; trajectory; controller (None: the gains file's, else
@@ -165,13 +173,49 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
         for msg in warnings:
             messages.warn("simulate", msg)
         with folder.staging() as stage:
-            metrics = run_simulate(cfg, p, stage)
+            from . import progress
+            metrics = run_simulate(cfg, p, stage, progress=progress.stages("simulate", 2, progress.wanted(no_progress)))
             folder.commit(stage)
-    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
+    print(metrics_text(metrics))
     lost = common.lost_message(metrics, cfg, p)
     if lost:
         messages.warn("simulate", lost)
     return 0
+
+
+#: simulate's summary on stdout: the metrics in groups, in this order (a metric not named here
+#: goes under "other"); the units are sweep.UNITS' (the heatmaps' and compare's)
+METRIC_GROUPS = (
+    ("tracking", ("e_rms", "e_x_rms", "e_y_rms", "e_ss_rms", "e_max")),
+    ("voltages", ("U_rms", "U_A_rms", "U_B_rms", "U_C_rms", "U_peak", "U_peak_ss", "U_cmd_peak", "U_tv",
+                  "sat_frac", "U_excess2")),
+    ("adaptation", ("alpha_max",)),
+    ("settling", ("t_settle", "overshoot", "settled")),
+    ("flags", ("chattering", "lost", "hardware", "diverged")),
+    ("J", ("objective",)),
+)
+
+
+def metrics_text(metrics: dict) -> str:
+    """The metrics as a few lines, one group each: ``group  name value unit  name value unit ...``
+    (the names as in metrics.json; e_ss_rms and e_max are over t >= t_s)."""
+    from ..sweep import UNITS
+    grouped = {n for _, names in METRIC_GROUPS for n in names}
+    groups = list(METRIC_GROUPS) + [("other", tuple(k for k in metrics if k not in grouped and k != "config"))]
+    width = max(len(g) for g, _ in groups)
+    lines = []
+    for group, names in groups:
+        cells = []
+        for n in names:
+            if n not in metrics:
+                continue
+            v = metrics[n]
+            unit = UNITS.get(n, "").replace("$", "").replace("-", "")
+            text = str(v) if isinstance(v, bool) or not isinstance(v, (int, float)) else f"{v:.4g}"
+            cells.append(f"{n} {text}" + (f" {unit}" if unit and not isinstance(v, bool) else ""))
+        if cells:
+            lines.append(f"{group:<{width}}  " + "   ".join(cells))
+    return "\n".join(lines)
 
 
 def _fmt(v):
@@ -284,7 +328,8 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progre
     for c, _ in runs.values():
         budget.check_steps(c.n_steps, "reproduce")
     from . import progress
-    stages = progress.stages("reproduce", 10 + (not no_sweep), progress.wanted(no_progress))  # 4: hardware limits
+    # 4 simulations, 2 figure sets, Theorem 1, 4 hardware runs, their figure and the report (+ the sweep)
+    stages = progress.stages("reproduce", 12 + (not no_sweep), progress.wanted(no_progress))
     fp = _fingerprint({"T": T, "dt": dt, "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
                        "sweep": not no_sweep})
     with files.locked_output(out, "reproduce", fp, overwrite=overwrite) as folder:
@@ -297,6 +342,10 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progre
     return 0
 
 
+#: the paper's figure numbers drawn from each trajectory's rollouts (progress lines)
+FIG_RANGE = {"circle": "2-7", "square": "10-13"}
+
+
 def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep: bool = True,
                   progress=None, sweep_dir: str | None = None) -> dict:
     """`ukjax reproduce`: Table 2, Figs. 2-7 and 10-13 (8-9 from the k_a x k_b sweep), report.md."""
@@ -307,9 +356,9 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
     md_table = table2_markdown(table, cfgs["circle"].n_steps * cfgs["circle"].step)
     files.write_text(os.path.join(out, "table2.md"), md_table)
     figs = []
-    if progress:
-        progress("Table 2 and Figs. 2-7, 10-13")
     for traj in ("circle", "square"):
+        if progress:
+            progress(f"Table 2 and Figs. {FIG_RANGE[traj]} ({traj})" if traj == "circle" else f"Figs. {FIG_RANGE[traj]} ({traj})")
         c = cfgs[traj]
         draw_rollout_figures(out, records[traj], c.trajectory_name, c.n_steps * c.step, "", FIG_NUMBERS[traj])
         figs += list(FIG_NUMBERS[traj].values())
@@ -318,7 +367,7 @@ def run_reproduce(out: str, T: float = 20.0, dt: float | None = None, with_sweep
         from .sweep import figs_8_9  # the sweep shell (ukjax/app/sweep.py), imported only when used
         if progress:
             progress("Figs. 8-9: the k_a x k_b sweep")
-        res = figs_8_9(out, T=T, dt=cfgs["circle"].step, sweep_dir=sweep_dir)
+        res = figs_8_9(out, T=T, dt=cfgs["circle"].step, sweep_dir=sweep_dir, progress=bool(progress))
         extra_sections.append(fig8_9_markdown(res["result"].arrays))
         figs += ["fig08", "fig09"]
     from .bounds import report_markdown as bounds_markdown

@@ -34,6 +34,7 @@ from .. import specs
 from .. import sweep as core
 from . import budget as _budget
 from . import files, messages
+from . import progress as _progress
 
 CMD = "sweep"
 
@@ -398,7 +399,21 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
     computed, first = 0, None  # first: (rollouts, seconds) of the first chunk run (it compiles)
     mine = 0  # rollouts this process's devices ran
     todo = sum(z - a for i, (a, z) in enumerate(ranges) if i not in done)
-    bar = _Bar(todo, progress and writer)
+    # progress only on a terminal (and never with --no-progress): the bar over the rollouts, and
+    # one line for each stage the bar does not cover (the first chunk compiles; the dt/2 check
+    # and the files come after the last chunk)
+    show = bool(progress and writer and _progress.wanted())
+    bar = _Bar(todo, show)
+
+    def stage(what):
+        if show:
+            if bar.bar is not None:
+                bar.bar.write(f"ukjax sweep: {what}", file=sys.stderr)
+            else:
+                messages.info(f"ukjax sweep: {what}")
+    if todo:
+        stage(f"compiling, then running {todo} rollouts x {spec.cfg.n_steps} steps in "
+              f"{sum(1 for i in range(n_chunks) if i not in done)} chunk(s)")
     base = core.base_params(spec)
     size = spec.group_size
     step = 0  # chunks run so far, the same count in every process (the preemption sync point)
@@ -479,16 +494,22 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
         except (ValueError, OSError) as e:
             err = e
     # the best cells again at dt/2, on every process (the runner spans the devices of all)
+    n_check = sum(len(p.get("rows") or ()) for p in plans or ())
+    if n_check and show:
+        messages.info(f"ukjax sweep: the best cell(s) again at dt/2 ({n_check} rollouts, compiled once more)")
     t_check = time.perf_counter()
     meta["dt_check"] = dt_checks(spec, dist.share(plans, err), devices=devices, samples=samples)
     meta["dt_check_s"] = time.perf_counter() - t_check
     err = None
     if writer:
         names = output_names(spec, sensitivity)
+        if show:
+            messages.info("ukjax sweep: writing results.npz and results.csv")
         try:
             try:
                 write_results(spec, out_dir, arrays, meta, samples)
-                figures = write_heatmaps(spec, out_dir, arrays, sensitivity, checks=meta["dt_check"])
+                figures = write_heatmaps(spec, out_dir, arrays, sensitivity, checks=meta["dt_check"],
+                                         note=(lambda m: messages.info(f"ukjax sweep: {m}")) if show else None)
                 meta["wall_s"] = time.perf_counter() - t_start
                 if computed:
                     meta["rollout_steps_per_s"] = steps / meta["wall_s"]
@@ -590,19 +611,22 @@ def dt_checks(spec: core.Spec, plans: list, devices: Optional[int] = None, sampl
 
 
 def write_heatmaps(spec: core.Spec, out_dir: str, arrays: dict, sensitivity: bool = False,
-                   checks: Optional[list] = None) -> list:
+                   checks: Optional[list] = None, note=None) -> list:
     """One PNG per [[heatmap]] (and, with sensitivities, one per heatmap and grid parameter);
-    ``checks``: the dt/2 records (dt_checks), whose moves the best cells' titles name."""
+    ``checks``: the dt/2 records (dt_checks), whose moves the best cells' titles name; ``note``:
+    called with a line before each figure is drawn (progress), or None."""
     from . import plots
     paths = []
     by_name = {c["heatmap"]: c for c in checks or ()}
-    for h in spec.heatmaps:
+    todo = [(h, stem, names) for h in spec.heatmaps for stem, names in core.heatmap_outputs(spec, h, sensitivity)]
+    for i, (h, stem, names) in enumerate(todo):
         kw = dict(core.heatmap_axes(spec, h["x"], h["y"]), title=core.heatmap_title(spec, h))
-        for stem, names in core.heatmap_outputs(spec, h, sensitivity):
-            path = os.path.join(out_dir, stem + ".png")
-            panels = core.heatmap_panels(spec, arrays, h, names, check=by_name.get(h["name"]))
-            files.save_figure(plots.sweep_heatmaps(panels, **kw), path)
-            paths.append(path)
+        if note:
+            note(f"drawing {stem}.png ({i + 1} of {len(todo)})")
+        path = os.path.join(out_dir, stem + ".png")
+        panels = core.heatmap_panels(spec, arrays, h, names, check=by_name.get(h["name"]))
+        files.save_figure(plots.sweep_heatmaps(panels, **kw), path)
+        paths.append(path)
     return paths
 
 

@@ -138,6 +138,11 @@ class _Bar:
                 return
             self.bar = tqdm(total=total, desc=CMD, unit="step", leave=False, file=sys.stderr)
 
+    def write(self, text: str) -> None:
+        """A progress line above the bar (only while the bar is shown)."""
+        if self.bar is not None:
+            self.bar.write(f"ukjax {CMD}: {text}", file=sys.stderr)
+
     def __call__(self, k: int, loss: float) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(f"J={loss:.4g}", refresh=False)
@@ -203,7 +208,8 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
 
         try:
             rep = core.tune_and_evaluate(cfg, base, names, steps, lr, robust, worst, grad, seed, progress=progress,
-                                         method=method, population=population, box=box, noise_seeds=noise_seeds)
+                                         method=method, population=population, box=box, noise_seeds=noise_seeds,
+                                         stage=bar.write)
         except (ValueError, RuntimeError) as e:
             if not distributed or isinstance(e, dist.PeerLost):
                 raise
@@ -226,6 +232,8 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
             return 1
         err = None
         if writer:
+            if bar.bar is not None:
+                messages.info(f"ukjax {CMD}: writing gains.json, history.csv, summary.json and the figures")
             try:
                 with folder.staging() as stage:
                     _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed,
