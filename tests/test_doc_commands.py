@@ -14,7 +14,10 @@ started"): the command line is rewritten before it runs, nothing else changes:
 - sweep: the spec (shipped name or file) is replaced by a copy of it with T = 0.3 and
   t_s = 0.1, written beside the page's runs.
 Commands that need several processes or hosts (`--distributed`, `srun`, a line ending in `&`)
-and `ukjax bench` (minutes) are parsed only, by the installed ukjax's own parser.
+and `ukjax bench` (minutes) are parsed only, by the installed ukjax's own parser; so are, in
+the normal suite, the lines that take tens of seconds even shortened (``slow``: reproduce, which
+tests/test_install.py runs from the wheel, and the robust or CMA-ES tunes): `pytest -m slow`
+runs them.
 
 Each page runs in its own empty folder, its lines in order (a `compare` reads the runs of the
 lines before it), with one compilation cache shared by all.
@@ -22,6 +25,7 @@ lines before it), with one compilation cache shared by all.
 import os
 import re
 import shlex
+import subprocess
 import sys
 from pathlib import Path
 
@@ -156,34 +160,87 @@ def test_the_pages_have_command_lines_and_the_parser_knows_every_synopsis():
     assert readme.count("run") >= 10  # the tour and the two commands
 
 
-PARSE = """
-import json, sys
-from ukjax.cli import build_parser
-for argv in json.loads(sys.argv[1]):
-    build_parser().parse_args(argv)
-print("parsed", len(json.loads(sys.argv[1])))
+RUNNER = """
+import contextlib, io, json, os, sys, time, traceback
+import ukjax
+from ukjax.cli import build_parser, main
+site = sys.argv[1]
+assert os.path.realpath(ukjax.__file__).startswith(os.path.realpath(site)), ukjax.__file__
+report = []
+for job in json.loads(sys.stdin.read()):
+    os.chdir(job["cwd"])
+    err, out = io.StringIO(), io.StringIO()
+    t0 = time.perf_counter()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            if job["kind"] == "parse":
+                build_parser().parse_args(job["argv"])
+                code = 0
+            else:
+                code = main(job["argv"])
+    except SystemExit as e:
+        code = e.code
+    except BaseException:
+        code, err = "traceback", io.StringIO(traceback.format_exc())
+    report.append({"page": job["page"], "argv": job["argv"], "code": code, "stderr": err.getvalue()[-1500:],
+                   "s": time.perf_counter() - t0})
+print(json.dumps(report))
 """
 
 
-@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
-def test_every_command_line_runs_from_an_empty_folder(page, installed, tmp_path):  # noqa: F811
+def slow(argv) -> bool:
+    """Lines that take tens of seconds even shortened: reproduce (tests/test_install.py runs it
+    from the wheel in the normal suite) and the robust or CMA-ES tunes. The normal suite parses
+    them; the slow suite (pytest -m slow) runs them too."""
+    return argv[:1] == ["reproduce"] or (argv[:1] == ["tune"] and ("--robust" in argv or "--method" in argv))
+
+
+def test_every_command_line_of_the_readme_and_the_docs_runs_from_an_empty_folder(installed, tmp_path):  # noqa: F811
+    """One process of the installed ukjax runs every page's lines in order, in the page's own empty
+    folder (in one process, so JAX starts once and the compiled programs are shared); the
+    console script itself runs `ukjax --version` and `ukjax list` as a user types them. The slow
+    lines (``slow``) are parsed only."""
+    _run_the_pages(installed, tmp_path, with_slow=False)
+
+
+@pytest.mark.slow
+def test_every_command_line_runs_slow_ones_included(installed, tmp_path):  # noqa: F811
+    _run_the_pages(installed, tmp_path, with_slow=True)
+
+
+def _run_the_pages(installed, tmp_path, with_slow):  # noqa: F811
     import json
     site, env, _ = installed
-    found = commands(page.read_text(encoding="utf-8"))
-    runs = [a for k, a in found if k == "run"]
-    parse = [a for k, a in found if k == "parse"]
-    if not runs and not parse:
-        pytest.skip(f"{page.name} has no command lines")
-    cwd = tmp_path / "work"
-    cwd.mkdir()
-    env = dict(env, UKJAX_CACHE_DIR=str(site.parent / "xla-cache"))
-    for argv in runs:
-        short = shortened(argv, tmp_path)
-        r = _run([str(site / "bin" / "ukjax"), *short], env=env, cwd=cwd)
-        assert "Traceback" not in r.stderr, (short, r.stderr[-2000:])
-        if "--out" in short:
-            assert (cwd / short[short.index("--out") + 1]).is_dir(), short
-    if parse:
-        r = _run([sys.executable, "-c", PARSE, json.dumps(parse)], env=env, cwd=cwd)
-        assert f"parsed {len(parse)}" in r.stdout
-    assert not any(p.name.startswith("runs") for p in ROOT.iterdir()), "a command wrote into the checkout"
+    env = dict(env, UKJAX_CACHE_DIR=str(tmp_path / "xla-cache"))
+    jobs = []
+    for page in PAGES:
+        cwd = tmp_path / page.stem
+        cwd.mkdir()
+        for kind, argv in commands(page.read_text(encoding="utf-8")):
+            if kind == "synopsis":
+                continue
+            if kind == "run" and slow(argv) and not with_slow:
+                kind = "parse"
+            jobs.append({"page": page.name, "kind": kind, "cwd": str(cwd),
+                         "argv": shortened(argv, tmp_path) if kind == "run" else argv})
+    assert sum(j["kind"] == "run" for j in jobs) >= 15 and any(j["kind"] == "parse" for j in jobs)
+    r = subprocess.run([sys.executable, "-c", RUNNER, str(site)], input=json.dumps(jobs), env=env,
+                       cwd=tmp_path, capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stderr[-3000:]
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    for x in sorted(report, key=lambda x: -x["s"])[:8]:  # the slowest lines (pytest -s shows them)
+        print(f"{x['s']:6.1f} s  {x['page']}: ukjax {' '.join(x['argv'])}")
+    bad = [f"{x['page']}: ukjax {' '.join(x['argv'])} -> {x['code']}\n{x['stderr']}" for x in report if x["code"] != 0]
+    assert not bad, "\n".join(bad)
+    for job in jobs:
+        argv = job["argv"]
+        if job["kind"] == "run" and "--out" in argv:
+            assert (Path(job["cwd"]) / argv[argv.index("--out") + 1]).is_dir(), (job["page"], argv)
+    # the wheel carries the typing marker, the specs and the gains files that the lines name
+    assert (site / "ukjax" / "py.typed").is_file()
+    assert (site / "ukjax" / "sweeps" / "fig8_9.toml").is_file() and list((site / "ukjax" / "gains").glob("*.json"))
+    for argv in (["--version"], ["list"]):
+        out = _run([str(site / "bin" / "ukjax"), *argv], env=env, cwd=tmp_path / "README").stdout
+        assert ("ukjax " in out) if argv == ["--version"] else ("fig8_9" in out and "circle_arc_24V_tc1ms" in out)
+    assert not any(p.name.startswith("runs") or p.name == "results" for p in ROOT.iterdir()), \
+        "a command wrote into the checkout"
