@@ -218,7 +218,8 @@ def test_compilation_cache_is_filled_and_changes_no_number(tmp_path):
                            capture_output=True, text=True, env=env, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         runs[name] = json.loads((tmp_path / name / "metrics.json").read_text())
-        assert r.stdout.endswith("t_settle=0.5\n")  # the whole summary line: flushed before the fast exit
+        # the whole summary, its last line (J) included: flushed before the fast exit
+        assert r.stdout.endswith(f"J           objective {runs[name]['objective']:.4g}\n"), r.stdout[-200:]
         if name == "cold":
             entries = sorted(p.name for p in cache.iterdir())
             assert entries, "the first run left nothing in the cache"

@@ -142,3 +142,14 @@ def test_one_version_everywhere():
     assert cff["preferred-citation"]["journal"] == "IEEE Access"
     assert cff["type"] == "software" and cff["authors"]
     assert (ROOT / "ukjax" / "py.typed").is_file()
+
+
+def test_benchmarks_results_md_is_generated_whole():
+    """benchmarks/RESULTS.md is exactly what the bench writes from benchmarks/results.json (no
+    hand-written sections: the history of the rounds is benchmarks/JOURNAL.md)."""
+    import json
+
+    from ukjax.bench import harness
+    res = json.loads((ROOT / "benchmarks" / "results.json").read_text(encoding="utf-8"))
+    want = harness.report_markdown(res, res["machine"]["cores"])
+    assert (ROOT / "benchmarks" / "RESULTS.md").read_text(encoding="utf-8") == want

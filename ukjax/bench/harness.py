@@ -633,7 +633,7 @@ def analysis(res: dict, ndev: int) -> list:
                 f"one device {_fmt_rate(one)}). The C kernel keeps each rollout's state in registers through the "
                 "whole RK4 step, one lane per vector slot; XLA:CPU compiles the step into dozens of fused loops "
                 "over the batch, each streaming its inputs and outputs through memory. On this VM one device "
-                "alone ran as fast as one C thread and two devices scaled to 1.7-2.0x (benchmarks/RESULTS.md, "
+                "alone ran as fast as one C thread and two devices scaled to 1.7-2.0x (benchmarks/JOURNAL.md, "
                 "seventh and eighth rounds), so the gap is the single core's code, not the sharding; "
                 "divisions, the metrics' accumulators and XLA's fast-math options were each measured and "
                 "ruled out there.")
@@ -674,7 +674,7 @@ def analysis(res: dict, ndev: int) -> list:
             "step and recomputes the step from it; when the whole horizon's carries would exceed "
             "tune.REMAT_BYTES (large batches) the horizon is also cut into checkpointed chunks and so runs "
             "forward once more. The backward body compiles to about 3x the forward step's instructions and "
-            "twice its fused kernels (benchmarks/RESULTS.md, sixth round); the forward pass itself is fast "
+            "twice its fused kernels (benchmarks/JOURNAL.md, sixth round); the forward pass itself is fast "
             "(the structure-of-arrays step), which makes the ratio look worse than MEASURED.md's 7x.")
     jf = [r for r in g if r["what"] == "jacfwd" and r["over_forward"]]
     rv = [r for r in g if r["what"] == "grad" and r["B"] == 1 and r["over_forward"]]
@@ -731,15 +731,19 @@ def report_markdown(res: dict, ndev: int) -> str:
     v = m["versions"]
     load = res["machine"]
     L = [f"# ukjax benchmarks{' (quick run)' if res['quick'] else ''}", ""]
-    L.append(f"Regenerate: `{res['command']}` (took {res['wall_s'] / 60:.1f} minutes"
+    L.append(f"Regenerate: `ukjax bench --out DIR` (this run: `{res['command']}`, {res['wall_s'] / 60:.1f} minutes"
              + ("; `ukjax bench --quick --out DIR` is the 3-minute smoke version)." if not res["quick"] else
                 "; a quick run: small sizes and short horizons, not the sizes the targets are defined at)."))
     L.append("")
     L.append(f"Machine: {m['cpu']}, {m['cores']} cores ({m['cpu_flags']}), {m['memory_gib']} GiB; Python {m['python']}, "
              f"jax {v.get('jax')}, jaxlib {v.get('jaxlib')}, numba {v.get('numba')}, numpy {v.get('numpy')}, "
              f"scipy {v.get('scipy')}. Run {res['started']}.")
-    L.append(f"Load average (1 min) at start {load['loadavg_start'][0]:.2f}, at end {load['loadavg_end'][0]:.2f}"
-             + (" — the machine was busy with other work, so figures are noisy." if max(load['loadavg_start'][0], load['loadavg_end'][0]) > 0.5 * m["cores"] else "."))
+    # the load at the end counts the bench's own processes: only the start says whether other work ran
+    L.append(f"Load average (1 min) at start {load['loadavg_start'][0]:.2f}, at end {load['loadavg_end'][0]:.2f} "
+             "(the end counts the bench's own processes)"
+             + (": the machine was busy with other work at the start, so figures are noisy."
+                if load['loadavg_start'][0] > 0.5 * m["cores"] else
+                "; rates on a VM still swing between runs: compare within one run."))
     L.append("")
     L.append("Closed loop everywhere: circle (eq. 52), adaptive robust control with eq. (51), RK4 at dt = 1 ms, "
              "float64 unless said, all Table-2 metrics accumulated in the loop (trapezoidal rule, t = 0 and T "
@@ -831,7 +835,8 @@ def report_markdown(res: dict, ndev: int) -> str:
         L.append("")
         L += [f"- {n}" for n in res["notes"]]
         L.append("")
-    L.append(f"Figure: scaling.png. Raw numbers: results.json. `{res['command']}` took {res['wall_s']:.0f} s.")
+    L.append(f"Figure: scaling.png. Raw numbers: results.json. This file is generated whole by `ukjax bench` "
+             f"(`{res['command']}` took {res['wall_s']:.0f} s); the history of the rounds is benchmarks/JOURNAL.md.")
     return "\n".join(L) + "\n"
 
 
