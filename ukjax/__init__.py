@@ -14,8 +14,7 @@ from .objective import objective, Weights, needed as objective_needs
 from .system import System, register as register_system
 from .control import ControllerSpec, register as register_controller, register_law
 from .sim import simulate
-
-__version__ = "0.1.0"
+from ._version import __version__
 
 
 def load(path):

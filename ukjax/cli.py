@@ -188,14 +188,14 @@ def _system(p):
                    "(leakage k_b + k_e exp(-||Upsilon||); set k_e)")
 
 
-def _hardware(p):
+def _hardware(p, limit_where="--set U_max=24"):
     """The hardware flags (issue 10); unset flags take the gains file's settings, else the defaults."""
     p.add_argument("--control-period", type=float, default=None, metavar="SECONDS",
                    help="sampled-data control every Tc seconds, voltages held in between (default 0: continuous)")
     p.add_argument("--delay", type=int, default=None, metavar="N",
                    help="measurement delay in whole control periods (default 0; needs --control-period)")
     p.add_argument("--saturation", default=None, choices=("hard", "smooth"),
-                   help="voltage limit U_max (--set U_max=24): hard clip or smooth soft clip (default hard)")
+                   help=f"voltage limit U_max ({limit_where}): hard clip or smooth soft clip (default hard)")
     p.add_argument("--anti-windup", default=None, choices=("none", "freeze"),
                    help="freeze: no adaptation / PID integration while a wheel saturates (default none)")
 
@@ -241,10 +241,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def version_line() -> str:
+    """What `ukjax --version` prints: ukjax's version and the jax and jaxlib it runs on."""
+    from importlib import metadata
+    from ._version import __version__
+
+    def dist(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+    return f"ukjax {__version__} (jax {dist('jax')}, jaxlib {dist('jaxlib')})"
+
+
 def build_parser():
-    from . import __version__
     ap = _Parser(prog="ukjax", description=DESCRIPTION, epilog=EPILOG)
-    ap.add_argument("--version", action="version", version=f"ukjax {__version__}")
+    ap.add_argument("--version", action="version", version=version_line(),
+                    help="print ukjax's version with the jax and jaxlib versions, and exit")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="one rollout: metrics.json, trajectory.npz, figures")
@@ -259,6 +272,8 @@ def build_parser():
                    help="folder for metrics.json, trajectory.npz and the PNG figures (created)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's outputs in DIR (removes only the files ukjax writes)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("reproduce", help="the paper's Table 2 and Figs. 2-13, with report.md")
     p.add_argument("--out", required=True, metavar="DIR",
@@ -274,7 +289,7 @@ def build_parser():
                    help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
 
     p = sub.add_parser("sweep", help="grid / Monte Carlo sweep from a TOML spec, heatmaps")
-    p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (see README, Sweeps; shipped: sweeps/*.toml)")
+    p.add_argument("spec", metavar="SPEC.toml", help="the sweep spec: a TOML file, or a shipped spec by name (`ukjax list`; e.g. fig8_9); format: docs, Sweeps and heatmaps")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for results.npz/.csv, meta.json, heatmaps and chunks/ (created)")
     p.add_argument("--resume", action="store_true", help="skip chunks already written in DIR")
@@ -289,7 +304,7 @@ def build_parser():
     p.add_argument("--system", default=None, metavar=_braces(_sys.names()),
                    type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
                    help="the spec's mechanical system (default: the spec's [sweep] system, else omni)")
-    _hardware(p)
+    _hardware(p, limit_where="a spec's [fixed] U_max = 24")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
     p.add_argument("--shard", default=None, metavar="I/N",
@@ -399,10 +414,15 @@ def build_parser():
                    type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
                    help="list another system's parameters (default: omni, the paper's robot)")
 
-    p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): figures, compare.md, compare.csv")
+    p = sub.add_parser("list", help="the sweep specs and gains files that ship with ukjax, by name")
+    p.add_argument("--json", dest="as_json", action="store_true", help="print them as JSON, with each file's path")
+
+    p = sub.add_parser("compare", help="overlay runs (simulate or tune folders): compare.png, compare.md, compare.csv")
     p.add_argument("runs", nargs="+", metavar="DIR", help="run folders written by `ukjax simulate` (or `ukjax tune`)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for compare.md, compare.csv and compare.png (created)")
     p.add_argument("--labels", default=None, metavar="A,B,...", help="one label per run (default: the folder names)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (they are off anyway when stderr is not a terminal)")
     return ap
 
 
@@ -419,6 +439,7 @@ COMMANDS = {
     "bench": ("ukjax.bench.harness", "run"),
     "params": ("ukjax.app.params_cmd", "run"),
     "compare": ("ukjax.app.compare", "run"),
+    "list": ("ukjax.app.list_cmd", "run"),
 }
 
 
@@ -438,7 +459,8 @@ def main(argv=None):
         code = getattr(importlib.import_module(module), name)(**kwargs)
     except (ValueError, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
+        from .app.messages import way_out
+        print(f"ukjax {args.command}: error: {way_out(args.command, msg)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:  # a command may say what is kept and how to go on (SIGTERM: 143)
         print(f"ukjax {args.command}: {getattr(err, 'what', 'interrupted')}" + (f"; {err}" if str(err) else ""),

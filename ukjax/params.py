@@ -3,7 +3,7 @@ per system, resolved and validated.
 
 The types and their data (the omni robot's ``Params``, units, the shared groups by owner,
 ``make_params``) are in paramtypes.py and re-exported here. Defaults follow the project's reading
-of the paper (docs: the model and its reading notes). The names are the ones accepted by
+of the paper (docs/model.md: the model, the reading notes and errata). The names are the ones accepted by
 ``ukjax simulate --set NAME=VALUE``, gains files and sweep specs.
 """
 from __future__ import annotations
@@ -69,7 +69,7 @@ def initial_state_defaults(trajectory, system=None) -> dict:
 
 
 def default_params(trajectory=None, system=None, **overrides):
-    """The project defaults (documented in the docs), with the default start of ``trajectory``.
+    """The project defaults (docs/model.md), with the default start of ``trajectory``.
 
     Args:
       trajectory: a trajectory name or Constraint (see ``initial_state_defaults``); None: the
