@@ -40,7 +40,11 @@ nav:
   - Reproducing the paper: reproduction.md
   - Sweeps and heatmaps: sweeps.md
   - Tuning gains: tuning.md
+  - Pareto fronts: front.md
   - Hardware limits: hardware.md
+  - Systems, controllers, laws: systems.md
+  - Results as data and the explorer: data.md
+  - Job arrays (shards and merge): job-arrays.md
   - Several machines: distributed.md
   - The model and the paper: model.md
   - Theorem 1, measured: theorem.md
