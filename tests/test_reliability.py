@@ -454,7 +454,7 @@ def test_full_disk_in_simulate_leaves_nothing_and_names_the_file(tmp_path, capsy
     code, _, err = _main(["simulate", *FAST, "--out", str(out)], capsys)
     assert code == 2
     _one_error_line(err, "metrics.json", "No space left")
-    assert _visible(out) == []
+    assert not out.exists()  # a folder the run created goes again: no lock, no marker, nothing half-written
 
 
 def test_full_disk_at_the_end_of_a_sweep_leaves_no_partial_results(swept, tmp_path, capsys, monkeypatch):

@@ -145,7 +145,16 @@ def test_compare_outputs_appear_whole(runs, tmp_path, capsys, monkeypatch):
     code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
     assert code == 2
     _one_error_line(err, "No space left")
-    assert sorted(os.listdir(out)) == sorted([files.LOCK_NAME, files.MARK_NAME])
+    assert not out.exists()  # the folder the run created goes again: no marker, no lock, no staging
+    # a folder that holds the same comparison keeps it whole (its marker says the rerun did not finish)
+    monkeypatch.undo()
+    assert main(["compare", str(a), str(b), "--out", str(out)]) == 0
+    before = {n: (out / n).read_bytes() for n in files.KNOWN_OUTPUTS["compare"]}
+    monkeypatch.setattr(app_compare, "compare_csv", fail)
+    code, _, err = _main(["compare", str(a), str(b), "--out", str(out)], capsys)
+    assert code == 2
+    assert {n: (out / n).read_bytes() for n in files.KNOWN_OUTPUTS["compare"]} == before
+    assert not [n for n in os.listdir(out) if n.startswith(".ukjax-staging-")]
     assert json.loads((out / files.MARK_NAME).read_text())["complete"] is False
 
 

@@ -346,26 +346,34 @@ COMMANDS = {
 
 
 def main(argv=None):
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as exc:  # --help, --version, or a usage error (already printed, one line)
-        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
-    kwargs = {k: v for k, v in vars(args).items() if k != "command"}
-    try:
-        _check_xla_flags()  # before any command touches its --out (XLA would end the process later)
-        _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))
-        import importlib
-        module, name = COMMANDS[args.command]
-        code = getattr(importlib.import_module(module), name)(**kwargs)
-    except (ValueError, OSError) as err:
-        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        print(f"ukjax {args.command}: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as err:  # a command may say what is kept and how to go on (SIGTERM: 143)
-        print(f"ukjax {args.command}: {getattr(err, 'what', 'interrupted')}" + (f"; {err}" if str(err) else ""),
-              file=sys.stderr)
-        return getattr(err, "exit_code", 130)
-    return int(code or 0)
+    from .app import signals  # Ctrl-C: 130, SIGTERM: 143, one line, from the first flag parsed on
+    with signals.handled():
+        cmd = "ukjax"
+        try:
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:  # --help, --version, or a usage error (already printed, one line)
+                return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+            cmd = f"ukjax {args.command}"
+            kwargs = {k: v for k, v in vars(args).items() if k != "command"}
+            signals.checkpoint("start")
+            try:
+                _check_xla_flags()  # before any command touches its --out (XLA would end the process later)
+                _configure_jax(getattr(args, "x32", False), getattr(args, "devices", None))
+                import importlib
+                module, name = COMMANDS[args.command]
+                code = getattr(importlib.import_module(module), name)(**kwargs)
+            except (ValueError, OSError) as err:
+                msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+                with signals.deferred():
+                    print(f"{cmd}: error: {msg}", file=sys.stderr)
+                return 2
+            return int(code or 0)
+        except KeyboardInterrupt as err:  # a command may say what is kept and how to go on (SIGTERM: 143)
+            with signals.deferred(drop=True):  # a second Ctrl-C while this line is printed: the same line
+                print(f"{cmd}: {getattr(err, 'what', 'interrupted')}" + (f"; {err}" if str(err) else ""),
+                      file=sys.stderr)
+            return getattr(err, "exit_code", signals.SIGINT_EXIT)
 
 
 def entry():
@@ -377,7 +385,11 @@ def entry():
     error are flushed first; a process of a jax.distributed run, or one whose streams cannot
     be flushed (a closed pipe), exits the usual way.
     """
-    code = main()
+    try:
+        code = main()
+    except KeyboardInterrupt as err:  # a signal in the instant main() returned: still one line, its status
+        print(f"ukjax: {getattr(err, 'what', 'interrupted')}", file=sys.stderr)
+        code = getattr(err, "exit_code", 130)
     try:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -30,6 +30,7 @@ import sys
 import threading
 
 from .messages import one_line
+from .signals import Terminated  # noqa: F401  (SIGTERM: exit 143; dist.Terminated)
 
 #: default of --init-timeout [s]: how long a process waits for every process to connect
 DEFAULT_INIT_TIMEOUT = 120.0
@@ -41,10 +42,6 @@ _RUNTIME_MARGIN_S = 30
 LOST_EXIT = 3
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM: the run stops like an interruption (finished chunks are kept); exit 143."""
-    what = "terminated (SIGTERM)"
-    exit_code = 143
 
 
 class PeerLost(RuntimeError):

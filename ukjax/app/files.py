@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from . import signals
+
 
 def ensure_dir(path: str) -> str:
     """Create the output folder (and parents); raise OSError with a clear message if impossible."""
@@ -106,24 +108,33 @@ def atomic_path(path: str, suffix: str = ""):
     """Yield a temporary file name beside ``path``; fsync it and rename it to ``path`` on success
     (then fsync the folder), so the final name holds the whole file or the old one.
 
-    The temporary file exists (empty) and has the umask's mode; write to it by name.
+    The temporary file exists (empty) and has the umask's mode; write to it by name. However the
+    block ends (an error, Ctrl-C, SIGTERM) the temporary file is removed: its creation and the
+    rename are critical sections (signals.deferred), so no signal falls between them and the
+    clean-up.
     Raises: OSError naming ``path`` (e.g. a full disk: "cannot write 'DIR/x.npz': No space left").
     """
+    tmp = None
     try:
-        tmp = _create_temp(path, suffix)
-    except OSError as err:
-        raise _named(err, path) from None
-    try:
+        with signals.deferred():  # the file, and the try that removes it, together
+            try:
+                tmp = _create_temp(path, suffix)
+            except OSError as err:
+                raise _named(err, path) from None
         try:
             yield tmp
+            signals.checkpoint("written")
             _fsync_file(tmp)
-            os.replace(tmp, path)
+            with signals.deferred():
+                os.replace(tmp, path)
+                tmp = None
         except OSError as err:
             raise _named(err, path) from None
         fsync_dir(os.path.dirname(os.path.abspath(path)))
     finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        if tmp is not None:
+            with signals.deferred(), contextlib.suppress(OSError):
+                os.remove(tmp)
 
 
 def write_text(path: str, text: str) -> None:
@@ -350,6 +361,10 @@ class OutputFolder:
         self.path, self.cmd, self.fingerprint = path, cmd, fingerprint
         self.previous = previous  # the files the folder's last run of this same run listed
         self.outputs = tuple(outputs)
+        #: whether the work of a run that fails or is interrupted stays for a resume (the sweep
+        #: sets it: finished chunks stay); otherwise a folder that held nothing before is left
+        #: as it was (locked_output)
+        self.keep = lambda: False
 
     def mark(self, files_=None, complete: bool = False) -> None:
         """Write the run marker: command, fingerprint, the files written, complete or not."""
@@ -375,21 +390,25 @@ class OutputFolder:
         """A fresh staging folder inside the output folder; ``commit(staging)`` moves its files
         into place. On an error the staging folder is removed: nothing partial is left."""
         stage = os.path.join(self.path, STAGING_PREFIX + secrets.token_hex(4))
-        os.mkdir(stage)
         try:
+            with signals.deferred():  # the folder, and the try that removes it, together
+                os.mkdir(stage)
             yield stage
         finally:
-            shutil.rmtree(stage, ignore_errors=True)
+            with signals.deferred():
+                shutil.rmtree(stage, ignore_errors=True)
 
     def commit(self, stage: str, extra=()) -> list:
         """Move every file of ``stage`` into the folder (renames: no space needed, no partial
         file), fsync, and mark the run complete. Returns the names."""
+        signals.checkpoint("commit")
         names = sorted(os.listdir(stage))
-        self.mark(sorted(set(self.previous) | set(names)), complete=False)
-        for n in names:
-            os.replace(os.path.join(stage, n), os.path.join(self.path, n))
-        fsync_dir(self.path)
-        self.finish(names + list(extra))
+        with signals.deferred():  # Ctrl-C or SIGTERM waits for the renames: no half set of outputs
+            self.mark(sorted(set(self.previous) | set(names)), complete=False)
+            for n in names:
+                os.replace(os.path.join(stage, n), os.path.join(self.path, n))
+            fsync_dir(self.path)
+            self.finish(names + list(extra))
         return names
 
 
@@ -407,6 +426,13 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
     removed (and, for a sweep, the temporary chunk files in its chunks/: _remove_chunk_temps).
     Yields an OutputFolder (``mark``, ``finish``, ``staging``, ``commit``).
 
+    A run that ends by an exception (an error, Ctrl-C, SIGTERM) in a folder that held nothing
+    when it was taken leaves it as it was found: what the run wrote, its marker and lock file
+    go, and the folder too if this call created it; unless ``folder.keep()`` says the work
+    stays for a resume (a sweep with finished chunks). A refused or interrupted call removes
+    the lock file it created. No signal falls between creating the lock file and the ``try``
+    that removes it (signals.deferred).
+
     Args:
       outputs: extra file names (patterns) the command writes, counted as ukjax's own.
       other, prefix: wording of a refusal ("holds a `ukjax CMD` run of OTHER"; PREFIX before it).
@@ -414,32 +440,14 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
       OSError: the folder cannot be created, or another process holds it (naming its pid and command).
       ValueError: the folder holds another run (without ``overwrite``).
     """
-    import fcntl
-
     check_writable(out)
+    created_dir = not os.path.isdir(out)
     ensure_dir(out)
     lock_path = os.path.join(out, LOCK_NAME)
-    created = False  # this call made the lock file: a refusal takes it away again
+    fd, created, accepted = None, False, False  # created: this call made the lock file
     try:
-        try:
-            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
-            created = True
-        except FileExistsError:
-            fd = os.open(lock_path, os.O_RDWR, 0o666)
-    except OSError as err:
-        raise OSError(f"cannot create the lock file {lock_path!r}: {err.strerror or err}") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            created = False  # another process holds it: its file, not ours
-            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise OSError(f"cannot lock {lock_path!r}: {err.strerror or err}") from None
-            raise OSError(f"output folder {out!r} is in use by {_lock_holder(fd)}; wait for it to "
-                          "finish or use another --out") from None
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, 0)
-        os.write(fd, json.dumps({"pid": os.getpid(), "command": cmd}).encode())
+        with signals.deferred():  # the lock file, and the try that removes it, together
+            fd, created = _take_lock(out, lock_path, cmd)
         marker = _read_marker(out)
         why = damaged_marker(marker)
         if why:
@@ -459,6 +467,7 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
             if "chunks/" in KNOWN_OUTPUTS.get(cmd, ()):
                 _remove_chunk_temps(os.path.join(out, "chunks"))
         present = [n for n in os.listdir(out) if n not in (LOCK_NAME, MARK_NAME)]
+        fresh = not present  # nothing to keep: a run that fails leaves the folder as it found it
         previous = [n for n in (marker or {}).get("files", []) if isinstance(n, str)] if same else []
         if present and not same:
             if not overwrite:
@@ -470,15 +479,82 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
             previous = []
         folder = OutputFolder(out, cmd, fingerprint, previous, outputs)
         folder.mark(previous, complete=False)
-        created = False  # accepted: the lock file stays beside the marker
-        yield folder
-    except ValueError:
-        if created:  # refused before anything was written: leave the folder as it was
-            with contextlib.suppress(OSError):
+        accepted = True  # the lock file stays beside the marker
+        signals.checkpoint("locked")
+        try:
+            yield folder
+        except BaseException:
+            # an error, Ctrl-C or SIGTERM: a folder that held nothing is left as it was found
+            # (unless the command keeps its work for a resume: folder.keep)
+            if fresh and not folder.keep():
+                with signals.deferred():
+                    _discard(out, outputs, lock_path, created_dir)
+            raise
+    except BaseException:
+        if not accepted and created:  # refused or interrupted first: leave the folder as it was
+            with signals.deferred(), contextlib.suppress(OSError):
                 os.remove(lock_path)
+                if created_dir:
+                    os.rmdir(out)
         raise
     finally:
-        os.close(fd)  # releases the flock
+        if fd is not None:
+            os.close(fd)  # releases the flock
+
+
+def _take_lock(out: str, lock_path: str, cmd: str) -> tuple:
+    """(fd, created): out's lock file opened (created if missing) and flock'ed, with this
+    process's pid and command in it. A lock file that another process removed (a failed run
+    leaving its folder as it found it) while this one waited is taken again, from its new file.
+    Raises OSError: the folder is in use (naming the holder), or the file cannot be made."""
+    import fcntl
+    for _ in range(20):
+        created = False
+        try:
+            try:
+                fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+                created = True
+            except FileExistsError:
+                fd = os.open(lock_path, os.O_RDWR, 0o666)
+        except FileNotFoundError:
+            continue  # removed between the two opens
+        except OSError as err:
+            raise OSError(f"cannot create the lock file {lock_path!r}: {err.strerror or err}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            holder = _lock_holder(fd)
+            os.close(fd)
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OSError(f"cannot lock {lock_path!r}: {err.strerror or err}") from None
+            raise OSError(f"output folder {out!r} is in use by {holder}; wait for it to "
+                          "finish or use another --out") from None
+        try:
+            same_file = os.path.samestat(os.fstat(fd), os.stat(lock_path))
+        except OSError:
+            same_file = False
+        if not same_file:  # the holder removed it as we opened it: this file locks nothing
+            os.close(fd)
+            continue
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "command": cmd}).encode())
+        return fd, created
+    raise OSError(f"cannot lock {lock_path!r}: it keeps being removed; is another program cleaning {out!r}?")
+
+
+def _discard(out: str, outputs, lock_path: str, created_dir: bool) -> None:
+    """Take back what a failed or interrupted run wrote in a folder that held nothing before:
+    its outputs (owned_files), then, when nothing else is there, its marker and lock file, and
+    the folder itself if the run created it."""
+    with contextlib.suppress(OSError):
+        _remove_owned(out, outputs)
+        if [n for n in os.listdir(out) if n not in (LOCK_NAME, MARK_NAME)]:
+            return  # something of someone else's appeared meanwhile: the marker stays with it
+        os.remove(os.path.join(out, MARK_NAME))
+        os.remove(lock_path)
+        if created_dir:
+            os.rmdir(out)
 
 
 def _remove_chunk_temps(chunks: str) -> None:

@@ -13,7 +13,7 @@ import time
 import jax
 import numpy as np
 
-from . import common, files, messages
+from . import common, files, messages, signals
 from ..params import Params, default_params
 from ..sim import Config, check_run, simulate
 
@@ -165,6 +165,7 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
         for msg in warnings:
             messages.warn("simulate", msg)
         with folder.staging() as stage:
+            signals.checkpoint("compute")
             metrics = run_simulate(cfg, p, stage)
             folder.commit(stage)
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
@@ -289,6 +290,7 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progre
                        "sweep": not no_sweep})
     with files.locked_output(out, "reproduce", fp, overwrite=overwrite) as folder:
         with folder.staging() as stage:
+            signals.checkpoint("compute")
             # the sweep keeps its own folder (its chunks resume); the rest appears together
             run_reproduce(stage, T=T, dt=dt, with_sweep=not no_sweep, progress=stages,
                           sweep_dir=os.path.join(out, "sweep_fig8_9"))

@@ -33,7 +33,7 @@ import numpy as np
 from .. import specs
 from .. import sweep as core
 from . import budget as _budget
-from . import files, messages
+from . import files, messages, signals
 
 CMD = "sweep"
 
@@ -104,6 +104,15 @@ def sweep_budget(out_dir: str, sensitivity: bool = False, itemsize: int = 8):
 
 
 # ---------------------------------------------------------------- chunk files and resume
+
+def _n_chunks(out_dir) -> int:
+    """How many chunk files out_dir/chunks holds (finished work an interrupted sweep keeps)."""
+    d = os.path.join(out_dir, "chunks")
+    try:
+        return sum(bool(files.CHUNK_RE.fullmatch(n)) for n in os.listdir(d))
+    except OSError:
+        return 0
+
 
 def _chunk_file(out_dir, i):
     return os.path.join(out_dir, "chunks", f"chunk_{i:06d}.npz")
@@ -317,6 +326,7 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
                 folder = stack.enter_context(
                     files.locked_output(out_dir, CMD, fp, overwrite=overwrite, prefix="--resume: " if resume else "",
                                         other="a different spec, precision or --sensitivity setting"))
+                folder.keep = lambda: _n_chunks(out_dir) > 0  # finished chunks stay for --resume
                 plan = _plan(spec, out_dir, fp, resume, chunk * n_dev, warn)
         except (ValueError, OSError) as e:
             err = e
@@ -408,6 +418,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                 continue
             # one Config (and compile) per static group; the chunk's rows are its global
             # rollout indices, which key the measurement noise
+            signals.checkpoint("compute")
             cfg_g = spec.groups[start // size]
             run_g = runner if cfg_g == spec.cfg else batch.make_runner(cfg_g, spec.swept, chunk, devices, wrt)
             try:
@@ -422,7 +433,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
             bar.update(stop - start)
             if first is None:
                 first = (computed, time.perf_counter() - t_run)
-                if log and todo > computed:
+                if log and progress and todo > computed:  # an estimate: progress, on a terminal only
                     left = first[1] * (todo - computed) / computed
                     log(f"first chunk: {first[1]:.3g} s; at most about {left:.3g} s left "
                         "(the first chunk includes compiling)")
@@ -495,10 +506,11 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                 files.write_json(meta_path, meta)  # last: marks a finished run
             except BaseException:
                 # no partial results: what this stage wrote goes (the chunks stay, for --resume)
-                for name in names:
-                    p = os.path.join(out_dir, name)
-                    if name != "chunks" and os.path.isfile(p):
-                        os.remove(p)
+                with signals.deferred():
+                    for name in names:
+                        p = os.path.join(out_dir, name)
+                        if name != "chunks" and os.path.isfile(p):
+                            os.remove(p)
                 raise
             folder.finish(names)
         except (ValueError, OSError) as e:
@@ -649,8 +661,9 @@ def _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32=False, la
     processes: this process's launch line with --resume; every process gets its own)."""
     import shlex
     folder = os.path.join(out, "chunks")
-    kept = len([f for f in os.listdir(folder) if f.startswith("chunk_") and f.endswith(".npz")]) \
-        if os.path.isdir(folder) else 0
+    kept = _n_chunks(out)
+    if not kept:
+        return "no chunk had finished: nothing kept"
     cmd = ["ukjax", "sweep", str(spec), "--out", str(out), "--resume"]
     if devices is not None:
         cmd += ["--devices", str(devices)]
@@ -685,6 +698,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     Ctrl-C (finished chunks kept, the resume command printed; exit 143).
     """
     from . import distributed as dist
+    from .progress import wanted  # a bar on a terminal only
 
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
@@ -712,7 +726,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
                 err = ValueError(_flag_words(str(e)))
             dist.settle(err)
             res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
-                           progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
+                           progress=wanted(no_progress), log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
                            warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite)
     except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated)
         raise type(err)(hint()) from None

@@ -17,7 +17,7 @@ from .. import tune as core
 from ..objective import Weights, describe
 from ..params import Params, default_params
 from ..sim import Config, check_run
-from . import common, compare, files, messages
+from . import common, compare, files, messages, signals
 from .common import resolve_hardware, resolve_run
 from .report import hardware_dict
 
@@ -195,6 +195,7 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         bar = _Bar(steps + 1, writer and not no_progress)
 
         def progress(k, loss):
+            signals.checkpoint("compute")
             bar(k, loss)
             if k == 1 and writer:
                 _import_aside("ukjax.app.plots")
