@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 #: what a wheel is built from (pyproject.toml names the packages; sweeps/ is ukjax.sweeps)
-SOURCES = ("pyproject.toml", "README.md", "ukjax", "sweeps")
+SOURCES = ("pyproject.toml", "README.md", "ukjax", "sweeps", "_ukjax_launch.py")
 
 
 def _pip_ok() -> bool:

@@ -29,6 +29,8 @@ def parse_sets(items, repeated=None) -> dict:
             raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
         name, value = item.split("=", 1)
         name = name.strip()
+        if not name:
+            raise ValueError(f"--set expects NAME=VALUE, got {item!r} (no name)")
         if name in out and repeated is not None and name not in repeated:
             repeated.append(name)
         try:
@@ -75,11 +77,20 @@ def _read_json(path: str, duplicates=None):
     return data
 
 
+def _check_path(path) -> None:
+    """A --gains value that names no file at all: one line naming the flag."""
+    if not str(path).strip():
+        raise ValueError("--gains must name a gains file, got an empty name")
+    if "\x00" in str(path):
+        raise ValueError(f"--gains {str(path)!r}: a file name cannot hold a NUL character")
+
+
 def read_gains(path: str, duplicates=None) -> tuple:
     """Read a gains file (JSON). Returns (controller or None, {name: float}).
 
     duplicates: a list that receives the keys given twice (warned by the caller after validation).
     """
+    _check_path(path)
     data = _read_json(path, duplicates)
     if isinstance(data, dict) and not isinstance(data.get("controller", ""), (str, type(None))):
         raise ValueError(f"gains file {path!r}: 'controller' must be a string, got "
@@ -90,6 +101,25 @@ def read_gains(path: str, duplicates=None) -> tuple:
 #: Hardware settings (static Config fields) with their defaults; a gains file may carry them
 #: under "hardware" (what it was tuned under), flags override the file.
 HARDWARE_DEFAULTS = {"control_period": 0.0, "delay": 0, "saturation": "hard", "anti_windup": "none"}
+
+
+#: the words of the hardware settings a gains file may carry
+_HW_CHOICES = {"saturation": ("hard", "smooth"), "anti_windup": ("none", "freeze")}
+
+
+def _check_file_hardware(gains: str, hw: dict) -> None:
+    """A gains file's "hardware" values, checked where the file can be named (the run's Config
+    checks them again, with the flags)."""
+    where = f"gains file {gains!r}: hardware"
+    v = hw.get("control_period", 0.0)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ValueError(f"{where} control_period must be a finite number of seconds >= 0, got {v!r}")
+    v = hw.get("delay", 0)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or v != int(v):
+        raise ValueError(f"{where} delay must be a whole number of control periods >= 0, got {v!r}")
+    for k, known in _HW_CHOICES.items():
+        if k in hw and hw[k] not in known:
+            raise ValueError(f"{where} {k} must be one of {', '.join(known)}, got {hw[k]!r}")
 
 
 def resolve_hardware(gains=None, **flags) -> dict:
@@ -106,6 +136,7 @@ def resolve_hardware(gains=None, **flags) -> dict:
             unknown = sorted(set(hw) - set(HARDWARE_DEFAULTS))
             if unknown:
                 raise ValueError(f"gains file {gains!r}: unknown hardware setting {unknown[0]!r}")
+            _check_file_hardware(gains, hw)
             from_file = hw
     out = {}
     for k, default in HARDWARE_DEFAULTS.items():
@@ -142,9 +173,17 @@ def resolve_run(cmd: str, trajectory: str, controller, gains, sets, warn_unused:
         warnings.append(msg) if warnings is not None else messages.warn(cmd, msg)
 
     dup_keys, repeated = [], []
+    if gains is not None:
+        _check_path(gains)
     gains_controller, overrides = read_gains(gains, dup_keys) if gains else (None, {})
     ctrl = resolve_controller(controller, gains_controller, gains)
-    overrides.update(parse_sets(sets, repeated))
+    sets_ = parse_sets(sets, repeated)
+    if gains:  # a bad value of the file's (that --set does not replace) is the file's: name it
+        try:
+            P.default_params(trajectory, **{k: v for k, v in overrides.items() if k not in sets_})
+        except ValueError as err:
+            raise ValueError(f"gains file {gains!r}: {messages.one_line(err)}") from None
+    overrides.update(sets_)
     p = P.default_params(trajectory, **overrides)
     # warnings after validation (bad input: one error line, no warning before it)
     if dup_keys:

@@ -41,6 +41,10 @@ def ensure_dir(path: str) -> str:
 
 def check_writable(path: str) -> None:
     """Raise OSError if ``path`` cannot become a writable folder, creating nothing."""
+    if not str(path).strip():
+        raise OSError("--out must name a folder, got an empty name")
+    if "\x00" in str(path):
+        raise OSError(f"output path {str(path)!r}: a folder name cannot hold a NUL character")
     p = os.path.abspath(path)
     if os.path.exists(p):
         if not os.path.isdir(p):
@@ -123,7 +127,7 @@ def atomic_path(path: str, suffix: str = ""):
                 raise _named(err, path) from None
         try:
             yield tmp
-            signals.checkpoint("written")
+            signals.checkpoint("written", os.path.basename(path))
             _fsync_file(tmp)
             with signals.deferred():
                 os.replace(tmp, path)
@@ -441,6 +445,8 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
       ValueError: the folder holds another run (without ``overwrite``).
     """
     check_writable(out)
+    if os.path.isdir(out):  # a refusal that needs no lock touches nothing (checked again, held)
+        _precheck(out, cmd, fingerprint, overwrite, outputs, other, prefix)
     created_dir = not os.path.isdir(out)
     ensure_dir(out)
     lock_path = os.path.join(out, LOCK_NAME)
@@ -478,10 +484,10 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
             _remove_owned(out, outputs)
             previous = []
         folder = OutputFolder(out, cmd, fingerprint, previous, outputs)
-        folder.mark(previous, complete=False)
-        accepted = True  # the lock file stays beside the marker
-        signals.checkpoint("locked")
         try:
+            folder.mark(previous, complete=False)
+            accepted = True  # the lock file stays beside the marker
+            signals.checkpoint("locked")
             yield folder
         except BaseException:
             # an error, Ctrl-C or SIGTERM: a folder that held nothing is left as it was found
@@ -500,6 +506,25 @@ def locked_output(out: str, cmd: str, fingerprint: str, *, overwrite: bool = Fal
     finally:
         if fd is not None:
             os.close(fd)  # releases the flock
+
+
+def _precheck(out, cmd, fingerprint, overwrite, outputs, other, prefix) -> None:
+    """The refusals of locked_output that can be told without the lock (a damaged marker,
+    another run's outputs, another's files), before the lock file is made: a refused folder is
+    not touched at all, not even its time stamps. Held, locked_output checks again."""
+    try:
+        names = os.listdir(out)
+    except OSError:
+        return  # the held check says why
+    marker = _read_marker(out)
+    why = damaged_marker(marker)
+    if why:
+        raise ValueError(f"output folder {out!r} has a damaged run marker {MARK_NAME} ({why}); "
+                         "ukjax will not delete anything there: use another --out")
+    same = marker is not None and marker.get("command") == cmd and marker.get("fingerprint") == fingerprint
+    present = [n for n in names if n not in (LOCK_NAME, MARK_NAME)]
+    if present and not same and not overwrite:
+        raise ValueError(prefix + _refusal(out, cmd, marker, present, outputs, other))
 
 
 def _take_lock(out: str, lock_path: str, cmd: str) -> tuple:

@@ -13,7 +13,8 @@
   point; without UKJAX_TEST_PAUSE it does nothing. The stages: ``start`` (flags parsed),
   ``locked`` (the output folder held), ``compute`` (before a command's compute: simulate's
   rollout, each chunk of a sweep, each tuning step), ``written`` (a file written under its
-  temporary name, before the rename), ``commit`` (every output staged, before the renames).
+  temporary name, before the rename; STAGE:NAME pauses at the file NAME), ``commit`` (every
+  output staged, before the renames).
 
 Only the main thread can take signals; elsewhere (a library caller's thread) nothing changes.
 """
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -47,19 +49,40 @@ def _raise_for(signum, frame=None):
 
 
 class handled:
-    """Within the block, SIGINT raises KeyboardInterrupt and SIGTERM raises Terminated."""
+    """Within the block, SIGINT raises KeyboardInterrupt and SIGTERM raises Terminated.
+
+    A signal handler runs between any two bytecodes of the main thread, a finaliser's
+    (``__del__``, a weakref callback) included, and there Python prints "Exception ignored in
+    ..." with a traceback and drops the exception. So within the block such a dropped
+    interruption is sent again (sys.unraisablehook), quietly, until it lands in the command's
+    own code."""
 
     def __enter__(self):
-        self.old = {}
+        self.old, self.hook = {}, None
         if _main_thread():
             for s in _SIGNALS:
                 try:
                     self.old[s] = signal.signal(s, _raise_for)
                 except (ValueError, OSError):
                     pass
+            if self.old:
+                self.hook = sys.unraisablehook
+                sys.unraisablehook = self._unraisable
         return self
 
+    def _unraisable(self, u):
+        if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
+            # again in a moment, from another thread (raised here, it would be dropped again)
+            t = threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGTERM if issubclass(u.exc_type, Terminated)
+                                                 else signal.SIGINT))
+            t.daemon = True
+            t.start()
+            return
+        self.hook(u)
+
     def __exit__(self, *exc):
+        if self.hook is not None:
+            sys.unraisablehook = self.hook
         for s, h in self.old.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)
         return False
@@ -99,17 +122,23 @@ class deferred:
 _arrivals: dict = {}
 
 
-def checkpoint(stage: str) -> None:
-    """The test hook (see the module's docstring): nothing unless UKJAX_TEST_PAUSE names ``stage``."""
+def checkpoint(stage: str, what: str | None = None) -> None:
+    """The test hook (see the module's docstring): nothing unless UKJAX_TEST_PAUSE names ``stage``
+    (STAGE, STAGE:N for its N-th arrival, or STAGE:WHAT for the arrival about WHAT: the file's
+    name at ``written``)."""
     want = os.environ.get("UKJAX_TEST_PAUSE")
     if not want:
         return
-    name, _, nth = want.partition(":")
+    name, _, which = want.partition(":")
     if name != stage:
         return
-    _arrivals[stage] = _arrivals.get(stage, 0) + 1
-    if _arrivals[stage] != (int(nth) if nth.isdigit() else 1):
-        return
+    if which and not which.isdigit():
+        if which != what:
+            return
+    else:
+        _arrivals[stage] = _arrivals.get(stage, 0) + 1
+        if _arrivals[stage] != (int(which) if which else 1):
+            return
     marker = os.environ.get("UKJAX_TEST_PAUSE_FILE")
     if marker:
         with open(marker, "w", encoding="utf-8") as f:

@@ -57,6 +57,8 @@ def read_spec_text(path: str) -> str:
     """The text of a spec file; a name that is not a file here (fig8_9, fig8_9.toml,
     sweeps/fig8_9.toml) is looked up among the shipped specs."""
     p = str(path)
+    if not p.strip() or "\x00" in p:
+        raise ValueError(f"the spec must be a file name, got {p!r}" + (" (a NUL character)" if "\x00" in p else ""))
     if not os.path.exists(p):
         p = specs.shipped_or_path(p, specs.spec_file, ("sweeps",))
     try:
@@ -703,6 +705,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup}
     dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    _check_flags(resume, overwrite, chunk, control_period)
     launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
 
     def hint():
@@ -742,6 +745,20 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
           f"({m['n_devices']} {m['platform']} devices{procs} x chunk {m['chunk']}, {m['dtype']}); wrote {out}")
     return None
+
+
+#: the largest --chunk taken (rollouts per device per chunk): far above what a device holds
+MAX_CHUNK = 2 ** 24
+
+
+def _check_flags(resume, overwrite, chunk, control_period) -> None:
+    """The flags the spec does not check, refused in one line before anything starts."""
+    if resume and overwrite:
+        raise ValueError("--resume keeps a folder's finished chunks and --overwrite removes them: give one of the two")
+    if chunk is not None and chunk > MAX_CHUNK:
+        raise ValueError(f"--chunk must be at most {MAX_CHUNK} rollouts per device, got {chunk}")
+    if control_period is not None and not (math.isfinite(control_period) and control_period >= 0):
+        raise ValueError(f"--control-period must be a finite number of seconds >= 0, got {control_period}")
 
 
 def _flag_words(msg: str) -> str:

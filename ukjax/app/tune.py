@@ -229,13 +229,19 @@ def run(out, trajectory="circle", controller=None, gains=None, set=None, T=20.0,
         if writer:
             try:
                 with folder.staging() as stage:
-                    _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed,
-                                   job["processes"])
+                    report = _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed,
+                                            job["processes"])
                     folder.commit(stage)
+                report()  # "wrote ...": once it is so
             except (ValueError, OSError) as e:
                 err = e
         dist.settle(err)
     return None
+
+
+#: the most --steps and --population taken: far beyond any tune that ends
+MAX_STEPS = 10 ** 6
+MAX_POPULATION = 2 ** 16
 
 
 def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, robust, worst, grad, seed,
@@ -246,6 +252,10 @@ def _checks(out, trajectory, controller, gains, set, T, dt, params, steps, lr, r
     import jax
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
         raise ValueError(f"--seed must be an integer in 0..2^63-1, got {seed!r}")
+    if isinstance(steps, int) and steps > MAX_STEPS:
+        raise ValueError(f"--steps must be at most {MAX_STEPS}, got {steps}")
+    if isinstance(population, int) and population > MAX_POPULATION:
+        raise ValueError(f"--population must be at most {MAX_POPULATION} candidates, got {population}")
     try:
         core.check_settings(steps, lr, robust, worst, grad, method, population, box)
     except core.SettingError as err:
@@ -307,7 +317,8 @@ def _import_aside(module: str) -> None:
 
 
 def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, worst, seed, processes=None):
-    """Write the outputs into the staging folder; print the summary line and warnings."""
+    """Write the outputs into the staging folder; returns what prints the summary line and the
+    warnings (after the commit: "wrote" is said of files in place)."""
     from . import plots
     res = rep.result
     run_info = run_dict(rep, cfg, x32, steps, lr, worst, seed)
@@ -326,6 +337,11 @@ def _write_outputs(stage, out, rep, cfg, ctrl, names, x32, steps, lr, robust, wo
     files.write_json(path("gains.json"), gains_file(cfg, rep.params, names))
     summary = summary_dict(rep)
     files.write_json(path("summary.json"), summary)
+    return lambda: _report(out, rep, cfg, res, run_info, summary)
+
+
+def _report(out, rep, cfg, res, run_info, summary):
+    """The summary line and the warnings of a tune, once its outputs are in place."""
     b, a = summary["before"], summary["after"]
     peak = run_info["U_peak"]["after"]
     print(f"objective nominal {b['nominal']['objective']:.5g} -> {a['nominal']['objective']:.5g}, "
