@@ -101,7 +101,11 @@ def _fsync_file(path: str) -> None:
 
 
 def _named(err: OSError, path: str) -> OSError:
-    """The same error, worded with the final file's name (not the temporary one)."""
+    """The same error, worded with the final file's name (not the temporary one, nor the
+    staging folder's: DIR/.ukjax-staging-XXXXXXXX/x.png is DIR/x.png to the user)."""
+    d, base = os.path.split(path)
+    if STAGING_RE.fullmatch(os.path.basename(d)):
+        path = os.path.join(os.path.dirname(d), base)
     new = OSError(f"cannot write {path!r}: {err.strerror or err}")
     new.errno = err.errno  # str(new) stays the message alone (no "[Errno 28]")
     return new
