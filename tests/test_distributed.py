@@ -282,9 +282,13 @@ def test_sigterm_to_one_of_two_processes_stops_both_then_one_process_resumes(tmp
     procs[1].send_signal(signal.SIGTERM)  # a scheduler may signal one task first: both stop together
     res = _wait(procs, timeout=120)
     assert [rc for rc, _, _ in res] == [143, 143], res
-    kept = sorted(f for f in os.listdir(os.path.join(out, "chunks")) if f.startswith("chunk_"))
+    chunks = os.path.join(out, "chunks")
+    kept = sorted(f for f in os.listdir(chunks) if f.startswith("chunk_")) if os.path.isdir(chunks) else []
     for i, (_, _, err) in enumerate(res):
         (line,) = [x for x in _error_lines(err, "sweep") if "first chunk" not in x]
+        if not kept:  # stopped before any chunk finished: the folder it created is gone (issue 35)
+            assert "nothing kept" in line and not os.path.exists(out)
+            continue
         assert f"{len(kept)} finished chunk" in line and f"--process-id {i}" in line
         assert "--resume" in _resume_command(line)
     # resume with another number of processes (one): the same bits as one uninterrupted process
