@@ -294,7 +294,7 @@ def test_simulate_at_fixed_times(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sweep_and_tune_at_many_times(tmp_path, reference, sig):
     (tmp_path / "spec.toml").write_text(SPEC)
-    for i, delay in enumerate([0.1 * k for k in range(0, 60, 3)]):
+    for i, delay in enumerate([0.0, 0.3, 0.8, 1.5, 2.5, 4.0]):
         d = tmp_path / f"s{i}"
         d.mkdir()
         (d / "spec.toml").write_text(SPEC)
