@@ -486,3 +486,29 @@ def test_output_names_are_checked_before_compute(tmp_path):
 def test_an_unwritable_out_fails_before_compute(capsys):
     code, _, err = _main(["simulate", "--T", "1e4", "--out", "/proc/x"], capsys)
     assert code == 2 and "/proc/x" in _one_error_line(err)
+
+
+def test_a_lock_file_removed_while_it_was_taken_is_taken_again(tmp_path, monkeypatch):
+    """Issue 35: a run that fails in a folder that held nothing removes its lock file; a process
+    that opened that file just before holds a lock on nothing. _take_lock sees that the file it
+    locked is no longer the folder's (another inode) and takes the new one."""
+    import fcntl
+    out = tmp_path / "D"
+    out.mkdir()
+    lock = out / files.LOCK_NAME
+    lock.write_text("")
+    real, calls = fcntl.flock, []
+
+    def flock(fd, op):
+        real(fd, op)
+        calls.append(fd)
+        if len(calls) == 1:  # the holder's clean-up, then a newcomer's file, right after our flock
+            os.remove(lock)
+            lock.write_text("")
+    monkeypatch.setattr(fcntl, "flock", flock)
+    fd, created = files._take_lock(str(out), str(lock), "simulate")
+    try:
+        assert len(calls) == 2 and os.path.samestat(os.fstat(fd), os.stat(lock))
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    finally:
+        os.close(fd)
