@@ -13,7 +13,7 @@ import time
 import jax
 import numpy as np
 
-from . import common, files, messages
+from . import common, files, messages, signals
 from ..params import Params, default_params
 from ..sim import Config, check_run, simulate
 
@@ -196,6 +196,7 @@ def run_simulate_cmd(out, trajectory="circle", controller=None, gains=None, set=
             messages.warn("simulate", msg)
         with folder.staging() as stage:
             from . import progress
+            signals.checkpoint("compute")
             metrics = run_simulate(cfg, p, stage, progress=progress.stages("simulate", 2, progress.wanted(no_progress)))
             folder.commit(stage)
     print(metrics_text(metrics))
@@ -356,6 +357,7 @@ def run_reproduce_cmd(out, T=20.0, dt=None, x32=False, no_sweep=False, no_progre
                        "sweep": not no_sweep})
     with files.locked_output(out, "reproduce", fp, overwrite=overwrite) as folder:
         with folder.staging() as stage:
+            signals.checkpoint("compute")
             # the sweep keeps its own folder (its chunks resume); the rest appears together
             run_reproduce(stage, T=T, dt=dt, with_sweep=not no_sweep, progress=stages,
                           sweep_dir=os.path.join(out, "sweep_fig8_9"))

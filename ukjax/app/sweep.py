@@ -33,7 +33,7 @@ import numpy as np
 from .. import specs
 from .. import sweep as core
 from . import budget as _budget
-from . import files, messages
+from . import files, messages, signals
 from . import progress as _progress
 
 CMD = "sweep"
@@ -58,6 +58,8 @@ def read_spec_text(path: str) -> str:
     """The text of a spec file; a name that is not a file here (fig8_9, fig8_9.toml,
     sweeps/fig8_9.toml) is looked up among the shipped specs."""
     p = str(path)
+    if not p.strip() or "\x00" in p:
+        raise ValueError(f"the spec must be a file name, got {p!r}" + (" (a NUL character)" if "\x00" in p else ""))
     if not os.path.isfile(p):  # not a file here (a folder of the same name is not a spec either)
         p = specs.shipped_or_path(p, specs.spec_file, ("sweeps",))
     try:
@@ -105,6 +107,15 @@ def sweep_budget(out_dir: str, sensitivity: bool = False, itemsize: int = 8):
 
 
 # ---------------------------------------------------------------- chunk files and resume
+
+def _n_chunks(out_dir) -> int:
+    """How many chunk files out_dir/chunks holds (finished work an interrupted sweep keeps)."""
+    d = os.path.join(out_dir, "chunks")
+    try:
+        return sum(bool(files.CHUNK_RE.fullmatch(n)) for n in os.listdir(d))
+    except OSError:
+        return 0
+
 
 def _chunk_file(out_dir, i):
     return os.path.join(out_dir, "chunks", f"chunk_{i:06d}.npz")
@@ -327,6 +338,8 @@ def run_spec(spec, out_dir: str, *, resume: bool = False, devices: Optional[int]
                 folder = held if held is not None else stack.enter_context(
                     files.locked_output(out_dir, CMD, lock_fp, overwrite=overwrite, prefix="--resume: " if resume else "",
                                         other="a different spec, precision, --sensitivity setting or --shard"))
+                if held is None:
+                    folder.keep = lambda: _n_chunks(out_dir) > 0  # finished chunks stay for --resume
                 plan = _plan(spec, out_dir, fp, resume, chunk * n_dev, warn)
                 if shard is not None:
                     plan.update(skip=_shard.skipped(shard, len(chunk_ranges(spec, plan["rows"]))), shard=list(shard))
@@ -436,6 +449,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                 continue
             # one Config (and compile) per static group; the chunk's rows are its global
             # rollout indices, which key the measurement noise
+            signals.checkpoint("compute")
             cfg_g = spec.groups[start // size]
             run_g = runner if cfg_g == spec.cfg else batch.make_runner(cfg_g, spec.swept, chunk, devices, wrt)
             try:
@@ -450,7 +464,7 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
             bar.update(stop - start)
             if first is None:
                 first = (computed, time.perf_counter() - t_run)
-                if log and todo > computed:
+                if log and progress and todo > computed:  # an estimate: progress, on a terminal only
                     left = first[1] * (todo - computed) / computed
                     log(f"first chunk: {first[1]:.3g} s; at most about {left:.3g} s left "
                         "(the first chunk includes compiling)")
@@ -537,10 +551,11 @@ def _run_held(spec, out_dir, folder, fp, writer, plan, *, devices, chunk, n_dev,
                 files.write_json(meta_path, meta)  # last: marks a finished run
             except BaseException:
                 # no partial results: what this stage wrote goes (the chunks stay, for --resume)
-                for name in names:
-                    p = os.path.join(out_dir, name)
-                    if name != "chunks" and os.path.isfile(p):
-                        os.remove(p)
+                with signals.deferred():
+                    for name in names:
+                        p = os.path.join(out_dir, name)
+                        if name != "chunks" and os.path.isfile(p):
+                            os.remove(p)
                 raise
             folder.finish(names)
         except (ValueError, OSError) as e:
@@ -694,8 +709,9 @@ def _resume_hint(spec, out, devices, chunk, sensitivity, hardware, x32=False, la
     processes: this process's launch line with --resume; every process gets its own)."""
     import shlex
     folder = os.path.join(out, "chunks")
-    kept = len([f for f in os.listdir(folder) if f.startswith("chunk_") and f.endswith(".npz")]) \
-        if os.path.isdir(folder) else 0
+    kept = _n_chunks(out)
+    if not kept:
+        return "no chunk had finished: nothing kept"
     cmd = ["ukjax", "sweep", str(spec), "--out", str(out), "--resume"]
     if devices is not None:
         cmd += ["--devices", str(devices)]
@@ -731,6 +747,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
     Ctrl-C (finished chunks kept, the resume command printed; exit 143).
     """
     from . import distributed as dist
+    from .progress import wanted  # a bar on a terminal only
 
     hardware = {"control_period": control_period, "delay": delay, "saturation": saturation,
                 "anti_windup": anti_windup, "system": system}
@@ -740,6 +757,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
         if distributed:
             _shard.check(None, shard, [None] * shard[1], several=True)
     dist.check_flags(distributed, coordinator, num_processes, process_id, init_timeout)
+    _check_flags(resume, overwrite, chunk, control_period)
     launch = dist.launch_flags(distributed, coordinator, num_processes, process_id, init_timeout)
     if shard is not None:
         launch = list(launch) + ["--shard", f"{shard[0]}/{shard[1]}"]
@@ -765,7 +783,7 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
                 err = ValueError(_flag_words(str(e)))
             dist.settle(err)
             res = run_spec(parsed, out, resume=resume, devices=devices, chunk=chunk, sensitivity=sensitivity,
-                           progress=not no_progress, log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
+                           progress=wanted(no_progress), log=lambda msg: messages.info(f"ukjax {CMD}: {msg}"),
                            warn=lambda msg: messages.warn(CMD, msg), overwrite=overwrite, shard=shard)
     except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated)
         raise type(err)(hint()) from None
@@ -787,6 +805,20 @@ def run(spec, out, resume=False, devices=None, chunk=None, x32=False, sensitivit
           f"x {m['n_steps']} steps in {m['wall_s']:.1f} s wall: {rate_s} "
           f"({m['n_devices']} {m['platform']} devices{procs} x chunk {m['chunk']}, {m['dtype']}); wrote {out}")
     return None
+
+
+#: the largest --chunk taken (rollouts per device per chunk): far above what a device holds
+MAX_CHUNK = 2 ** 24
+
+
+def _check_flags(resume, overwrite, chunk, control_period) -> None:
+    """The flags the spec does not check, refused in one line before anything starts."""
+    if resume and overwrite:
+        raise ValueError("--resume keeps a folder's finished chunks and --overwrite removes them: give one of the two")
+    if chunk is not None and chunk > MAX_CHUNK:
+        raise ValueError(f"--chunk must be at most {MAX_CHUNK} rollouts per device, got {chunk}")
+    if control_period is not None and not (math.isfinite(control_period) and control_period >= 0):
+        raise ValueError(f"--control-period must be a finite number of seconds >= 0, got {control_period}")
 
 
 def _flag_words(msg: str) -> str:
