@@ -51,4 +51,5 @@ nav:
   - Architecture: architecture.md
   - Performance: performance.md
   - Guarantees and limits: guarantees.md
+  - Reliability: reliability.md
   - Python API: api.md

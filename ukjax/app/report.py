@@ -222,9 +222,15 @@ METRIC_GROUPS = (
 def metrics_text(metrics: dict) -> str:
     """The metrics as a few lines, one group each: ``group  name value unit  name value unit ...``
     (the names as in metrics.json; e_ss_rms and e_max are over t >= t_s)."""
-    from ..sweep import UNITS
-    grouped = {n for _, names in METRIC_GROUPS for n in names}
-    groups = list(METRIC_GROUPS) + [("other", tuple(k for k in metrics if k not in grouped and k != "config"))]
+    import re
+    from ..sweep import unit_of
+    # another system's per-error and per-input metrics (e_s_rms, U_F_rms) join their groups
+    extra_e = tuple(k for k in metrics if re.fullmatch(r"e_\w+_rms", k) and k not in METRIC_GROUPS[0][1])
+    extra_u = tuple(k for k in metrics if re.fullmatch(r"U_\w+_rms", k) and k not in METRIC_GROUPS[1][1])
+    base = [(g, names + (extra_e if g == "tracking" else extra_u if g == "voltages" else ()))
+            for g, names in METRIC_GROUPS]
+    grouped = {n for _, names in base for n in names}
+    groups = base + [("other", tuple(k for k in metrics if k not in grouped and k != "config"))]
     width = max(len(g) for g, _ in groups)
     lines = []
     for group, names in groups:
@@ -233,7 +239,7 @@ def metrics_text(metrics: dict) -> str:
             if n not in metrics:
                 continue
             v = metrics[n]
-            unit = UNITS.get(n, "").replace("$", "").replace("-", "")
+            unit = (unit_of(n) or "").replace("$", "").replace("-", "")
             text = str(v) if isinstance(v, bool) or not isinstance(v, (int, float)) else f"{v:.4g}"
             cells.append(f"{n} {text}" + (f" {unit}" if unit and not isinstance(v, bool) else ""))
         if cells:
