@@ -1,4 +1,4 @@
-"""Issue 35, item 6: a full disk, for real. The outputs go to a tmpfs of a few MiB mounted for the
+"""Issue 35, item 6: a full disk, for real. The outputs go to a tmpfs of 16 MiB mounted for the
 test (as root with CAP_SYS_ADMIN; elsewhere the test is skipped and test_reliability.py's
 patched-writer tests stand in: their writer raises ENOSPC, no file system is filled).
 
@@ -33,12 +33,13 @@ FLAGS = ["--chunk", "1", "--devices", "1", "--no-progress"]
 
 @pytest.fixture
 def disk(tmp_path):
-    """A 4 MiB tmpfs at tmp_path/disk, unmounted afterwards."""
+    """A 16 MiB tmpfs at tmp_path/disk, unmounted afterwards (room for a sweep's explore.html,
+    about 5 MB of it plotly.js, once the filler is removed)."""
     d = tmp_path / "disk"
     d.mkdir()
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root; the patched-writer tests of test_reliability.py stand in")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m,mode=0755", "tmpfs", str(d)], capture_output=True,
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m,mode=0755", "tmpfs", str(d)], capture_output=True,
                        text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()}); the patched-writer tests stand in")

@@ -13,7 +13,8 @@ started"): the command line is rewritten before it runs, nothing else changes:
 - reproduce: `--T 2.5 --no-sweep` (tests/test_install.py runs it with the sweep);
 - sweep: the spec (shipped name or file) is replaced by a copy of it with T = 0.3 and
   t_s = 0.1, written beside the page's runs.
-Commands that need several processes or hosts (`--distributed`, `srun`, a line ending in `&`)
+Commands that need several processes or hosts (`--distributed`, `srun`, a line ending in `&`,
+a scheduler's script line with `$VARIABLES` or a glob, as the job-array page's sbatch script)
 and `ukjax bench` (minutes) are parsed only, by the installed ukjax's own parser; so are, in
 the normal suite, the lines that take tens of seconds even shortened (``slow``: reproduce, which
 tests/test_install.py runs from the wheel, and the robust or CMA-ES tunes): `pytest -m slow`
@@ -61,7 +62,13 @@ def code_lines(text: str):
         elif s:
             out.append(None)  # a prose line ends an indented block
         prev_blank = not s
-    return [ln for ln in out if ln is not None]
+    joined = []  # a shell line continued with a trailing backslash is one line
+    for ln in out:
+        if ln is not None and joined and joined[-1] is not None and joined[-1].rstrip().endswith("\\"):
+            joined[-1] = joined[-1].rstrip()[:-1] + " " + ln.strip()
+        else:
+            joined.append(ln)
+    return [ln for ln in joined if ln is not None]
 
 
 def commands(text: str):
@@ -87,7 +94,8 @@ def commands(text: str):
             argv = shlex.split(part)[1:]
             if any(PLACEHOLDER.match(a) for a in argv):
                 found.append(("synopsis", argv[:1]))
-            elif srun or background or "--distributed" in argv or argv[:1] == ["bench"]:
+            elif (srun or background or "--distributed" in argv or argv[:1] == ["bench"]
+                  or any("$" in a or "*" in a for a in argv)):  # a scheduler's script (job arrays): parsed
                 found.append(("parse", argv))
             else:
                 found.append(("run", argv))

@@ -30,7 +30,8 @@ def test_help_shows_defaults_and_choices(capsys):
     assert cli.main(["simulate", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
     assert "(default: 20.0)" in out and "(default: circle)" in out and "(default: eq51)" in out
-    assert "{circle,square,unicycle}" in out and "{arc,pid}" in out and "{eq51,eq50}" in out
+    assert "{circle,square,unicycle,carts}" in out and "{arc,pid}" in out and "{eq51,eq50}" in out
+    assert "{omni,diffdrive,carts}" in out and "{eq29,state-leakage}" in out
     assert "nonholonomic" in out  # unicycle is explained
     assert "ukjax params" in out  # --set points to the names
     assert cli.main(["tune", "--help"]) == 0
@@ -54,11 +55,21 @@ def test_top_level_description_and_version(capsys):
 
 
 def test_choices_match_the_core():
-    from ukjax import params, sim, tune, trajectory
+    from ukjax import control, params, sim, system, tune, trajectory
     assert cli.GAMMAS == sim.GAMMAS
     assert cli.WORST == tune.FLAVOURS
     assert set(cli.GRADS) == {"auto", *tune.GRAD_MODES}
-    assert tuple(params.DEFAULT_DT) == tuple(trajectory.BUILTIN)
+    # the omni robot's steps cover its trajectories; the built-in ones are the systems' together
+    assert tuple(params.DEFAULT_DT) == system.get("omni").trajectories
+    assert set(trajectory.BUILTIN) == {t for n in system.names() for t in system.get(n).trajectories}
+    # the CLI's choices are the registries'
+    for action in cli.build_parser()._subparsers._group_actions[0].choices["simulate"]._actions:
+        if action.dest == "system":
+            assert action.metavar == "{" + ",".join(system.names()) + "}"
+        if action.dest == "controller":
+            assert action.metavar == "{" + ",".join(control.CONTROLLERS) + "}"
+        if action.dest == "law":
+            assert action.metavar == "{" + ",".join(control.LAWS) + "}"
 
 
 @pytest.mark.parametrize("argv,msg", [

@@ -61,9 +61,9 @@ def test_only_the_accumulators_of_kept_metrics_are_carried(limited):
     full = jax.tree.leaves(M.table2(p, 1e-3, limited=limited).init())
     lean = M.table2(p, 1e-3, limited=limited, needs=needed()).init()
     kept = {f for f in M.Acc._fields if getattr(lean, f) is not None}
-    assert kept == ({"ex2", "ey2", "ess2", "u2", "tv"} | ({"lim"} if limited else set()))
+    assert kept == ({"e2", "ess2", "u2", "tv"} | ({"lim"} if limited else set()))
     assert {f for f in M.Acc._fields if getattr(M.table2(p, 1e-3, limited=limited, needs=needed(hardware=False)).init(), f)
-            is not None} == ({"ex2", "ey2", "ess2", "u2"} | ({"lim"} if limited else set()))
+            is not None} == ({"e2", "ess2", "u2"} | ({"lim"} if limited else set()))
     assert len(jax.tree.leaves(lean)) < len(full)
     one = M.table2(p, 1e-3, limited=limited, needs=("t_settle",)).init()
     assert {f for f in M.Acc._fields if getattr(one, f) is not None} == {"t_out"}

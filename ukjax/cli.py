@@ -157,7 +157,8 @@ def _common(p, trajectory=True, controller=True):
         names = tuple(traj.TRAJECTORIES)
         p.add_argument("--trajectory", default=None, metavar=_braces(names),
                        type=_choice("--trajectory", names, "unknown trajectory {value!r}; known: {known}"),
-                       help=TRAJECTORY_HELP + " (default: the system's first, circle for omni)")
+                       help=TRAJECTORY_HELP + " (default: circle); another --system follows its own first "
+                       "trajectory by default")
     if controller:
         names = tuple(control.CONTROLLERS)
         p.add_argument("--controller", default=None, metavar=_braces(names),

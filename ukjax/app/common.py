@@ -155,6 +155,8 @@ def resolve_system(system, trajectory, gains=None) -> tuple:
     """(system name, trajectory name): --system if given, else the gains file's "system", else
     omni; --trajectory if given, else the gains file's for that system, else the system's first.
     A gains file of another system than --system is an error."""
+    if gains is not None:
+        _check_path(gains)
     data = _read_json(gains) if gains else {}
     from_file = data.get("system") if isinstance(data, dict) else None
     if from_file is not None and not isinstance(from_file, str):
