@@ -3,7 +3,8 @@
 Runs in whichever ukjax is on the path (a checkout of main before the system interface, via
 PYTHONPATH, or this tree): a k_c x eps grid of ROLLOUTS ARC rollouts on the circle (T, dt as
 below) through batch.run_all (what `ukjax sweep` runs), best of REPEATS after a warm-up, and the
-C kernel (ukjax.bench.cpeer, gcc -O3, OpenMP) on the same rollouts in the same process. Prints
+C kernel (ukjax.bench.cpeer, gcc -O3, OpenMP) on the same rollouts in the same process,
+interleaved with ukjax's repeats (best of each). Prints
 one JSON line: {"ukjax": rollout-steps/s, "c": rollout-steps/s, "ratio": ukjax / c}.
 """
 import json
@@ -22,7 +23,7 @@ from ukjax.bench import cpeer  # noqa: E402
 from ukjax.params import default_params  # noqa: E402
 from ukjax.sim import Config  # noqa: E402
 
-ROLLOUTS, T, DT, REPEATS = 2048, 2.0, 1e-3, 3
+ROLLOUTS, T, DT, REPEATS = 2048, 2.0, 1e-3, 5
 
 
 def main():
@@ -32,23 +33,20 @@ def main():
     eps = np.geomspace(1e-4, 1e-1, ROLLOUTS // 64)
     kc, ep = (a.ravel() for a in np.meshgrid(k_c, eps, indexing="ij"))
     steps = ROLLOUTS * cfg.n_steps
+    params = dict(base._asdict())
+    params.update(k_c=kc, eps=ep)
     batch.run_all(cfg, base, {"k_c": kc, "eps": ep})  # compile
-    best = float("inf")
-    for _ in range(REPEATS):
+    cpeer.c_rollouts(params, ROLLOUTS, T=T, dt=DT)  # build
+    best = cbest = float("inf")
+    for _ in range(REPEATS):  # interleaved, best of each: load changes hit both alike
         t0 = time.perf_counter()
         batch.run_all(cfg, base, {"k_c": kc, "eps": ep})
         best = min(best, time.perf_counter() - t0)
-    out = {"ukjax": steps / best}
-    if cpeer.available():
-        params = dict(base._asdict())
-        params.update(k_c=kc, eps=ep)
-        cpeer.c_rollouts(params, ROLLOUTS, T=T, dt=DT)  # build
-        cbest = float("inf")
-        for _ in range(REPEATS):
-            t0 = time.perf_counter()
-            cpeer.c_rollouts(params, ROLLOUTS, T=T, dt=DT)
-            cbest = min(cbest, time.perf_counter() - t0)
-        out.update(c=steps / cbest, ratio=out["ukjax"] / (steps / cbest))
+        t0 = time.perf_counter()
+        cpeer.c_rollouts(params, ROLLOUTS, T=T, dt=DT)
+        cbest = min(cbest, time.perf_counter() - t0)
+    out = {"ukjax": steps / best, "c": steps / cbest, "ratio": cbest / best,
+           "loadavg": os.getloadavg()[0]}
     print(json.dumps(out))
 
 
