@@ -16,31 +16,17 @@ before any compute, so the set costs a few seconds.
 """
 import json
 import os
-import textwrap
 
 import pytest
 
 from ukjax.cli import main
+from tiny import TINY_SPEC
 
 SIM = ["simulate", "--T", "0.1", "--set", "t_s=0.05"]
 TUNE = ["tune", "--T", "0.1", "--set", "t_s=0.05", "--steps", "2"]
 BOUNDS = ["bounds", "--T", "0.1", "--set", "t_s=0.05"]
 
-GOOD_SPEC = textwrap.dedent("""
-    [sweep]
-    T = 0.1
-    dt = 1e-3
-    [fixed]
-    t_s = 0.05
-    [grid]
-    k_a = [1.0, 2.0]
-    k_b = [0.1, 0.2]
-    [[heatmap]]
-    x = "k_a"
-    y = "k_b"
-    metric = "e_rms"
-    name = "map"
-""")
+GOOD_SPEC = TINY_SPEC  # tests/tiny.py
 
 
 def _spec(old, new):

@@ -71,6 +71,7 @@ def test_numpy_peer_matches_ukjax(corners):
     _assert_agree(peers.numpy_rollouts(params, B, T), ref, 1e-6)
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_numba_peer_matches_ukjax(corners):
     pytest.importorskip("numba")
     params, ref = corners
@@ -159,6 +160,7 @@ def test_bench_bad_out_is_one_line_exit_2(tmp_path):
     assert f.read_text() == "x"
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_ukjax_worker_gets_its_device_count_and_precision():
     """A ukjax worker runs with the host-device count and float type of its spec (set in its
     environment before JAX starts), and its metrics match this process's float64 rollouts."""

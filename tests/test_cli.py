@@ -170,6 +170,7 @@ def _cli(args, tmp):
     return subprocess.run([sys.executable, "-m", "ukjax.cli"] + args, capture_output=True, text=True, env=env, cwd=tmp)
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_x32_agrees_with_x64_within_1_percent(tmp_path):
     """The default case (circle, ARC, T = 20 s) in float32 and float64."""
     r64 = _cli(["simulate", "--out", str(tmp_path / "a"), "--record-every", "1000"], tmp_path)

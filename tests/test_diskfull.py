@@ -10,24 +10,15 @@ no folder left (a run that created its folder takes it back)."""
 import errno
 import os
 import subprocess
-import textwrap
 
 import numpy as np
 import pytest
 
 from ukjax.app import files
 from ukjax.cli import main
+from tiny import TINY_SPEC_NO_MAP
 
-SPEC = textwrap.dedent("""
-    [sweep]
-    T = 0.1
-    dt = 1e-3
-    [fixed]
-    t_s = 0.05
-    [grid]
-    k_a = [1.0, 2.0]
-    k_b = [0.1, 0.2]
-""")
+SPEC = TINY_SPEC_NO_MAP  # tests/tiny.py
 FLAGS = ["--chunk", "1", "--devices", "1", "--no-progress"]
 
 

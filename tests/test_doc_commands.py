@@ -10,6 +10,7 @@ How the long ones are shortened (the documented mechanism, also on the docs page
 started"): the command line is rewritten before it runs, nothing else changes:
 - simulate, tune, bounds: `--T 0.3 --set t_s=0.1` (replacing any --T or t_s given);
 - tune: `--steps 2`, `--population 4`, `--robust 2` where given larger;
+- front: as simulate, and `--generations 2 --runs 2 --population 4 --points 4`;
 - reproduce: `--T 2.5 --no-sweep` (tests/test_install.py runs it with the sweep);
 - sweep: the spec (shipped name or file) is replaced by a copy of it with T = 0.3 and
   t_s = 0.1, written beside the page's runs.
@@ -134,7 +135,7 @@ def shortened(argv, folder: Path):
     """argv rewritten to run in seconds (the module docstring's rules)."""
     argv = list(argv)
     cmd = argv[0] if argv else ""
-    if cmd in ("simulate", "tune", "bounds"):
+    if cmd in ("simulate", "tune", "bounds", "front"):
         argv = _set_flag(argv, "--T", SHORT_T)
         sets = [i for i, a in enumerate(argv) if a == "--set" and argv[i + 1].startswith("t_s=")]
         for i in reversed(sets):
@@ -143,6 +144,10 @@ def shortened(argv, folder: Path):
     if cmd == "tune":
         argv = _set_flag(argv, "--steps", "2")
         argv = _set_flag(argv, "--population", "4", only_if_present=True)
+        argv = _set_flag(argv, "--robust", "2", only_if_present=True, at_most=2)
+    if cmd == "front":
+        for flag, v in (("--generations", "2"), ("--runs", "2"), ("--population", "4"), ("--points", "4")):
+            argv = _set_flag(argv, flag, v)
         argv = _set_flag(argv, "--robust", "2", only_if_present=True, at_most=2)
     if cmd == "reproduce":
         argv = _set_flag(argv, "--T", "2.5")

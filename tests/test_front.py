@@ -222,6 +222,7 @@ def test_same_seed_same_front_other_seed_other_front(arc_front, tmp_path):
     assert sorted(os.listdir(os.path.join(again, "points"))) == [f"p{i:02d}.json" for i in range(8)]
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_three_objectives_and_compare_of_arc_and_pid_fronts(arc_front, tmp_path, capsys):
     pid = str(tmp_path / "pid")
     assert cli.main(["front", "--controller", "pid", "--objectives", "e_ss_rms,U_rms", *HW, *SMALL,

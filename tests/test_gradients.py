@@ -147,6 +147,7 @@ def test_forward_mode_train_step_equals_reverse_mode():
     np.testing.assert_allclose(np.asarray(out["forward"][0]), np.asarray(out["reverse"][0]), rtol=1e-9)
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
     """One plant of a batch of three starts 29 m off the path: the loop blows up between
     t = 0.01 s and 0.05 s (measured) and the rollout is flagged diverged. The mean loss and its
@@ -170,6 +171,7 @@ def test_blown_up_plant_left_out_of_the_robust_loss_with_finite_gradients():
     np.testing.assert_allclose(np.asarray(g3), np.mean([np.asarray(g) for _, g in per], axis=0), rtol=1e-10)
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 @pytest.mark.parametrize("hardware", [False, True])
 def test_reverse_mode_is_the_same_gradient_whatever_the_checkpoints(hardware):
     """Reverse mode through every step checkpointed (remat_every >= the steps, what tune runs for

@@ -5,26 +5,12 @@ terminal: stderr is empty and stdout holds the summary."""
 import os
 import subprocess
 import sys
-import textwrap
 
 import pytest
+from tiny import TINY_SPEC
 
 LAUNCH = [sys.executable, "-m", "_ukjax_launch"]
-SPEC = textwrap.dedent("""
-    [sweep]
-    T = 0.1
-    dt = 1e-3
-    [fixed]
-    t_s = 0.05
-    [grid]
-    k_a = [1.0, 2.0]
-    k_b = [0.1, 0.2]
-    [[heatmap]]
-    x = "k_a"
-    y = "k_b"
-    metric = "e_rms"
-    name = "map"
-""")
+SPEC = TINY_SPEC  # tests/tiny.py
 RUNS = {
     "simulate": ["simulate", "--T", "0.1", "--set", "t_s=0.05", "--out", "sim"],
     "sweep": ["sweep", "spec.toml", "--chunk", "1", "--devices", "1", "--out", "sw"],

@@ -20,7 +20,6 @@ import shlex
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import numpy as np
@@ -28,25 +27,12 @@ import pytest
 
 from ukjax.app import files
 from ukjax.cli import main
+from tiny import TINY_SPEC
 
 LAUNCH = [sys.executable, "-m", "_ukjax_launch"]
 SIM = ["simulate", "--T", "0.1", "--set", "t_s=0.05", "--record-every", "5"]
 TUNE = ["tune", "--T", "0.1", "--set", "t_s=0.05", "--steps", "3", "--method", "gradient"]
-SPEC = textwrap.dedent("""
-    [sweep]
-    T = 0.1
-    dt = 1e-3
-    [fixed]
-    t_s = 0.05
-    [grid]
-    k_a = [1.0, 2.0]
-    k_b = [0.1, 0.2]
-    [[heatmap]]
-    x = "k_a"
-    y = "k_b"
-    metric = "e_rms"
-    name = "map"
-""")
+SPEC = TINY_SPEC  # tests/tiny.py
 SWEEP_FLAGS = ["--chunk", "1", "--devices", "1", "--no-progress"]
 WORDS = {signal.SIGINT: (130, "interrupted"), signal.SIGTERM: (143, "terminated (SIGTERM)")}
 

@@ -491,6 +491,7 @@ def test_carry_bytes_bound_the_loop_carry(controller, monkeypatch):
         assert max(seen) > tune._carry_bytes(cfg) / 3  # the bound is not vacuous
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_reverse_mode_keeps_at_most_carry_bytes_per_step():
     """What reverse mode keeps grows by at most CARRY_BYTES per step (XLA's memory analysis of the
     compiled gradient, T = 0.5 s against 1 s, every step checkpointed as tune runs one plant).

@@ -47,6 +47,7 @@ def test_objective_is_ukjax_objective(cd):
     assert cd.objective(m2, w._asdict()) == pytest.approx(float(objective(m2, w)), rel=1e-14)
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_central_differences_match_the_exact_gradient(cd):
     # the exact gradient on the nominal plant, in log space: the train step in forward mode (`--grad
     # forward`; the default reverse mode equals it to roundoff, tests/test_gradients.py)

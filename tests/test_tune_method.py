@@ -154,6 +154,7 @@ def test_noise_seeds_batch_is_plants_times_seeds_and_its_loss_the_mean_of_simula
     tune.check_noise_seeds(1, default_params("circle"))  # one seed: the plant's own noise, allowed
 
 
+@pytest.mark.slow  # moved out of CI for its time (CI neared 15 min); runs with -m slow
 def test_cli_noise_seeds_budget_and_outputs(tmp_path, capsys):
     """`tune --noise-seeds 2 --method cmaes --population 2 --steps 1`: rollouts = population x
     seeds x generations, recorded in summary.json and run.json."""

@@ -95,13 +95,8 @@ class _Bar:
     """A tqdm bar on stderr (generations), only when stderr is a terminal."""
 
     def __init__(self, total: int, enabled: bool = True):
-        self.bar = None
-        if enabled and sys.stderr.isatty():
-            try:
-                from tqdm import tqdm
-            except ImportError:  # pragma: no cover
-                return
-            self.bar = tqdm(total=total, desc=CMD, unit="gen", leave=False, file=sys.stderr)
+        from .progress import tqdm_bar
+        self.bar = tqdm_bar(total, CMD, "gen", enabled)
 
     def __call__(self, g: int, n_ok: int) -> None:
         if self.bar is not None:

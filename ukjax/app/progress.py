@@ -37,3 +37,14 @@ def stages(cmd: str, total: int, enabled: bool = True):
         count[0] += 1
         messages.info(f"ukjax {cmd}: [{count[0]}/{total}] {what} ({time.perf_counter() - t0:.1f} s)")
     return stage
+
+
+def tqdm_bar(total: int, desc: str, unit: str, enabled: bool = True, **kw):
+    """A tqdm bar on stderr when enabled and stderr is a terminal (and tqdm is installed), else None."""
+    if not (enabled and sys.stderr.isatty()):
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr, **kw)

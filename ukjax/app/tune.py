@@ -134,13 +134,8 @@ class _Bar:
     """A tqdm bar on stderr, only when stderr is a terminal (and tqdm is installed)."""
 
     def __init__(self, total: int, enabled: bool = True):
-        self.bar = None
-        if enabled and sys.stderr.isatty():
-            try:
-                from tqdm import tqdm
-            except ImportError:  # pragma: no cover
-                return
-            self.bar = tqdm(total=total, desc=CMD, unit="step", leave=False, file=sys.stderr)
+        from .progress import tqdm_bar
+        self.bar = tqdm_bar(total, CMD, "step", enabled)
 
     def write(self, text: str) -> None:
         """A progress line above the bar (only while the bar is shown)."""
