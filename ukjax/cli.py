@@ -174,14 +174,19 @@ def _common(p, trajectory=True, controller=True):
     p.add_argument("--x32", action="store_true", help="float32 instead of float64 (faster, within 1%% on the default case)")
 
 
+def _system_flag(p, help):
+    """--system: the system registry's names."""
+    from . import system
+    names = system.names()
+    p.add_argument("--system", default=None, metavar=_braces(names),
+                   type=_choice("--system", names, "unknown system {value!r}; known: {known}"), help=help)
+
+
 def _system(p):
     """--system and --law (issue 31): the registries' names."""
     from . import control, system
-    names = system.names()
-    p.add_argument("--system", default=None, metavar=_braces(names),
-                   type=_choice("--system", names, "unknown system {value!r}; known: {known}"),
-                   help="the mechanical system (default: the gains file's, else omni): "
-                   + "; ".join(f"{n}: {system.get(n).description}" for n in names))
+    _system_flag(p, "the mechanical system (default: the gains file's, else omni): "
+                 + "; ".join(f"{n}: {system.get(n).description}" for n in system.names()))
     laws = tuple(control.LAWS)
     p.add_argument("--law", default="eq29", metavar=_braces(laws),
                    type=_choice("--law", laws, "unknown adaptive law {value!r}; known: {known}"),
@@ -301,10 +306,7 @@ def build_parser():
     p.add_argument("--chunk", type=int, default=None, metavar="N", help="rollouts per device per chunk (default 1024)")
     p.add_argument("--x32", action="store_true", help="float32 instead of float64")
     p.add_argument("--sensitivity", action="store_true", help="also d(metric)/d(grid parameter) by forward mode")
-    from . import system as _sys
-    p.add_argument("--system", default=None, metavar=_braces(_sys.names()),
-                   type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
-                   help="the spec's mechanical system (default: the spec's [sweep] system, else omni)")
+    _system_flag(p, "the spec's mechanical system (default: the spec's [sweep] system, else omni)")
     _hardware(p, limit_where="a spec's [fixed] U_max = 24")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (it is off anyway when stderr is not a terminal)")
@@ -410,10 +412,7 @@ def build_parser():
 
     p = sub.add_parser("params", help="every --set name with its unit, default per trajectory and controller")
     p.add_argument("--json", dest="as_json", action="store_true", help="print the table as JSON")
-    from . import system as _sys
-    p.add_argument("--system", default=None, metavar=_braces(_sys.names()),
-                   type=_choice("--system", _sys.names(), "unknown system {value!r}; known: {known}"),
-                   help="list another system's parameters (default: omni, the paper's robot)")
+    _system_flag(p, "list another system's parameters (default: omni, the paper's robot)")
 
     p = sub.add_parser("list", help="the sweep specs and gains files that ship with ukjax, by name")
     p.add_argument("--json", dest="as_json", action="store_true", help="print them as JSON, with each file's path")

@@ -96,11 +96,12 @@ def default_params(trajectory=None, system=None, **overrides):
 
 
 def system_of(p):
-    """The registered System whose parameter type p is (ValueError if none)."""
+    """The registered System whose parameter type p is (p: an instance or the type; ValueError if none)."""
+    ptype = p if isinstance(p, type) else type(p)
     for sys_ in S.SYSTEMS.values():
-        if isinstance(p, sys_.params):
+        if issubclass(ptype, sys_.params):
             return sys_
-    raise ValueError(f"no registered system has the parameter type {type(p).__name__}")
+    raise ValueError(f"no registered system has the parameter type {ptype.__name__}")
 
 
 def validate(p) -> None:

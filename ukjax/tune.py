@@ -105,8 +105,7 @@ KINDS = {"mass": lambda d: (0.0, d.dm_max), "rel": lambda d: (-d.dT_half, d.dT_h
 
 def _system(p_or_type):
     from .params import system_of
-    ptype = p_or_type if isinstance(p_or_type, type) else type(p_or_type)
-    return system_of(ptype())
+    return system_of(p_or_type)
 
 
 def sampled_fields(p_or_type=Params) -> tuple:
